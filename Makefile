@@ -1,0 +1,36 @@
+# motionnet-pl: `make install` then `make test`; `make train` runs the embedded default job.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+CONSTRAINTS ?= constraints-cpu.txt
+PIP_FLAGS := $(if $(CONSTRAINTS),-c $(CONSTRAINTS),)
+
+.PHONY: install test test-slow lint format bench train clean
+
+install:
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --upgrade pip
+	$(BIN)/python -m pip install $(PIP_FLAGS) -e ".[dev]"
+
+test:
+	$(BIN)/python -m pytest -m "not slow" -q
+
+test-slow:
+	$(BIN)/python -m pytest -m slow -q
+
+lint:
+	$(BIN)/ruff check src tests plugins
+	$(BIN)/ruff format --check src tests plugins
+
+format:
+	$(BIN)/ruff format src tests plugins
+	$(BIN)/ruff check --fix src tests plugins
+
+bench:
+	$(BIN)/python scripts/bench.py --out BENCHMARKS.md
+
+train:
+	$(BIN)/motionnet-train experiment=default
+
+clean:
+	rm -rf runs data_cache outputs multirun .pytest_cache

@@ -1,0 +1,1 @@
+"""Data flow: nuScenes-format files -> sweeps -> BEV + targets (cache) -> batches."""
