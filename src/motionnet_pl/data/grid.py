@@ -48,7 +48,8 @@ class Grid:
         """Cells along x, y, z: (H, W, Z)."""
         ranges = (self.x_range, self.y_range, self.z_range)
         return tuple(
-            math.ceil(round((hi - lo) / s, 6)) for (lo, hi), s in zip(ranges, self.voxel_size, strict=True)
+            math.ceil(round((hi - lo) / s, 6))
+            for (lo, hi), s in zip(ranges, self.voxel_size, strict=True)
         )  # type: ignore[return-value]
 
     @property

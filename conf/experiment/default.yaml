@@ -1,0 +1,30 @@
+# @package _global_
+# The embedded default (`make train`): a small synthetic world, trained and tested on this
+# 2-core CPU in about 15 minutes. Same network as the paper; a smaller grid and a short schedule.
+defaults:
+  - override /trainer: cpu
+
+data:
+  synthetic:
+    num_scenes: 8
+    duration_s: 20.0
+  grid:
+    x_range: [-16.0, 16.0]
+    y_range: [-16.0, 16.0]
+  batch_size: 4
+  workers: 2
+
+trainer:
+  max_epochs: 6
+
+optim:
+  optimizer:
+    lr: 0.002
+  scheduler:
+    milestones: [4]
+
+metrics:
+  border: 4
+
+logger:
+  experiment_name: motionnet-default

@@ -1,0 +1,2 @@
+# The Static Model baseline: zero motion everywhere.
+_target_: motionnet_pl.models.static.StaticModel

@@ -1,0 +1,32 @@
+# motionnet-train: fit on the train split, pick the best checkpoint on val, test, print the table.
+defaults:
+  - _self_
+  - data: synthetic
+  - model: motionnet
+  - loss: base
+  - optim: adam
+  - trainer: default
+  - logger: mlflow
+  - callbacks: default
+  - paths: default
+  - hydra: default
+  - experiment: null
+
+task_name: train
+method_name: MotionNet
+seed: 42
+train: true
+test: true
+ckpt_path: null          # resume: a Lightning checkpoint path, or "last"
+baseline_static: true    # add the Static Model row (zero motion) to the table
+optimized_metric: null   # a key of the results (e.g. test/err_fast_mean) returned to sweepers
+
+# Jitter suppression at inference (SPEC section 3).
+postprocess:
+  use_class: true
+  use_state: true
+  min_norm: 0.2
+
+# Evaluation protocol (SPEC section 5).
+metrics:
+  border: 8

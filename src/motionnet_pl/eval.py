@@ -1,0 +1,53 @@
+"""`motionnet-eval`: evaluate a checkpoint (ours or the authors' release) on the test split."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import hydra
+import lightning as L
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from motionnet_pl.train import CONF_DIR, build_logger, build_module, evaluate_static, report
+from motionnet_pl.utils.config import register_resolvers
+from motionnet_pl.utils.errors import friendly_errors
+
+register_resolvers()
+
+
+def evaluate(cfg: DictConfig) -> dict[str, Any]:
+    """Load the checkpoint, test, print and log the table."""
+    from motionnet_pl.checkpoints import load_weights
+    from motionnet_pl.utils.tracking import log_config
+
+    if cfg.get("seed") is not None:
+        L.seed_everything(cfg.seed, workers=True)
+    out_dir = Path(cfg.paths.output_dir)
+    module = build_module(cfg)
+    fmt = load_weights(module, cfg.ckpt_path, cfg.get("checkpoint_format", "auto"))
+    datamodule = instantiate(cfg.data)
+    logger = build_logger(cfg)
+    trainer = instantiate(cfg.trainer, logger=logger or False, callbacks=[])
+    if logger is not None:
+        log_config(logger, cfg, out_dir)
+        logger.experiment.set_tag(logger.run_id, "checkpoint_format", fmt)
+    tested = trainer.test(module, datamodule=datamodule)
+    ours = {k[len("test/") :]: float(v) for k, v in (tested[0] if tested else {}).items()}
+    rows = {}
+    if cfg.get("baseline_static", True):
+        rows["Static Model"] = evaluate_static(datamodule, cfg.metrics)
+    rows[cfg.get("method_name", "MotionNet")] = ours
+    table = report(cfg, logger, rows, out_dir)
+    return {"table": table, **{f"test/{k}": v for k, v in ours.items()}}
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval")
+@friendly_errors
+def main(cfg: DictConfig) -> None:
+    evaluate(cfg)
+
+
+if __name__ == "__main__":
+    main()

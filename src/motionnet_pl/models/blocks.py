@@ -1,0 +1,116 @@
+"""Small building blocks of the spatio-temporal pyramid network (SPEC section 3).
+
+Layouts: per-frame 2D features are ``[N, C, H, W]``; sequences of frames are ``[B, T, C, H, W]``
+(oldest frame first), folded to ``[B * T, C, H, W]`` for 2D convolutions.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class ConvBnReLU2d(nn.Module):
+    """``conv k x k (padding k // 2, bias) -> BatchNorm2d -> ReLU`` on ``[N, C_in, H, W]``.
+
+    Output ``[N, C_out, H / stride, W / stride]``.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int = 1, kernel_size: int = 3):
+        super().__init__()
+        self.conv = nn.Conv2d(
+            in_channels, out_channels, kernel_size, stride=stride, padding=kernel_size // 2
+        )
+        self.bn = nn.BatchNorm2d(out_channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.bn(self.conv(x)))
+
+
+def conv_stack(
+    in_channels: int, out_channels: int, num_convs: int, stride: int = 1
+) -> nn.Sequential:
+    """``num_convs`` ConvBnReLU2d in a row; only the first one changes channels and strides."""
+    layers = [ConvBnReLU2d(in_channels, out_channels, stride=stride)]
+    layers += [ConvBnReLU2d(out_channels, out_channels) for _ in range(num_convs - 1)]
+    return nn.Sequential(*layers)
+
+
+def per_frame(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """Apply a 2D module to every frame: ``[B, T, C, H, W] -> [B, T, C', H', W']``."""
+    batch, frames = x.shape[:2]
+    return module(x.flatten(0, 1)).unflatten(0, (batch, frames))
+
+
+def temporal_max_pool(x: torch.Tensor) -> torch.Tensor:
+    """Global max over time: ``[B, T, C, H, W] -> [B, C, H, W]``."""
+    return x.amax(dim=1)
+
+
+class TemporalConvBnReLU(nn.Module):
+    """Temporal convolution, kernel ``(k, 1, 1)``, no padding, then BatchNorm3d and ReLU.
+
+    ``[B, T, C, H, W] -> [B, T - k + 1, C, H, W]``: output frame ``t`` mixes input frames
+    ``t .. t + k - 1`` of the same cell.
+    """
+
+    def __init__(self, channels: int, kernel_size: int):
+        super().__init__()
+        if kernel_size < 1:
+            raise ValueError(f"temporal kernel_size must be >= 1, got {kernel_size}")
+        self.kernel_size = kernel_size
+        self.conv = nn.Conv3d(channels, channels, kernel_size=(kernel_size, 1, 1))
+        self.bn = nn.BatchNorm3d(channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[1] < self.kernel_size:
+            raise ValueError(
+                f"temporal conv with kernel {self.kernel_size} needs at least that many frames, "
+                f"got input [B, T, C, H, W] = {list(x.shape)}"
+            )
+        # Conv3d wants [B, C, T, H, W].
+        y = F.relu(self.bn(self.conv(x.transpose(1, 2))))
+        return y.transpose(1, 2)
+
+
+class EncoderLevel(nn.Module):
+    """One pyramid level: per-frame 2D convs (the first with stride 2), then an optional
+    temporal conv (an STC block when present).
+
+    ``[B, T, C_in, H, W] -> [B, T', C_out, H / 2, W / 2]`` with ``T' = T - k + 1`` for a temporal
+    kernel ``k`` and ``T' = T`` without one (``temporal_kernel = 0``).
+    """
+
+    def __init__(
+        self, in_channels: int, out_channels: int, temporal_kernel: int = 0, num_convs: int = 2
+    ):
+        super().__init__()
+        self.convs = conv_stack(in_channels, out_channels, num_convs, stride=2)
+        self.temporal = (
+            TemporalConvBnReLU(out_channels, temporal_kernel) if temporal_kernel > 0 else None
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = per_frame(self.convs, x)
+        if self.temporal is not None:
+            x = self.temporal(x)
+        return x
+
+
+class DecoderLevel(nn.Module):
+    """Nearest x2 upsampling of the deeper map, concatenation ``(upsampled, lateral)`` along
+    channels, then 2D convs.
+
+    ``deep [B, C_deep, H, W]``, ``lateral [B, C_lat, 2H, 2W] -> [B, C_out, 2H, 2W]``.
+    """
+
+    def __init__(
+        self, deep_channels: int, lateral_channels: int, out_channels: int, num_convs: int = 2
+    ):
+        super().__init__()
+        self.convs = conv_stack(deep_channels + lateral_channels, out_channels, num_convs)
+
+    def forward(self, deep: torch.Tensor, lateral: torch.Tensor) -> torch.Tensor:
+        up = F.interpolate(deep, scale_factor=2.0, mode="nearest")
+        return self.convs(torch.cat((up, lateral), dim=1))

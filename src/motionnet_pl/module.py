@@ -1,0 +1,169 @@
+"""The LightningModule: wraps a network, sums the loss terms it is given, evaluates.
+
+It knows no specific loss term: each term is an object with ``name``, ``weight`` and
+``__call__(outputs, batch)`` (see ``motionnet_pl.losses.base``). Terms that set
+``needs_pair`` get the second clip of a train pair in ``batch["pair"]`` with its predictions
+in ``batch["pair"]["outputs"]``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import lightning as L
+import torch
+from torch import nn
+
+from motionnet_pl.metrics import MotionNetMetrics
+from motionnet_pl.models.output import MotionNetOutput
+from motionnet_pl.postprocess import suppress_jitter
+
+
+class MotionNetModule(L.LightningModule):
+    """Training, validation and test of a MotionNet-style network.
+
+    Args:
+        net: maps ``bev [B, T, Z, H, W]`` to a ``MotionNetOutput``.
+        losses: loss terms, a list or a name -> term mapping (Hydra gives a mapping).
+        optimizer: ``params -> torch.optim.Optimizer`` (a Hydra partial).
+        scheduler: ``optimizer -> LRScheduler`` or None (a Hydra partial).
+        postprocess: jitter-suppression settings (``use_class``, ``use_state``, ``min_norm``).
+        metrics: ``MotionNetMetrics`` keyword arguments (``border``, ...).
+        speed_warmup: test batches of size 1 skipped before timing inference.
+    """
+
+    def __init__(
+        self,
+        net: nn.Module,
+        losses: Sequence[Any] | Mapping[str, Any],
+        optimizer: Callable[..., torch.optim.Optimizer],
+        scheduler: Callable[..., Any] | None = None,
+        postprocess: Mapping[str, Any] | None = None,
+        metrics: Mapping[str, Any] | None = None,
+        speed_warmup: int = 2,
+    ) -> None:
+        super().__init__()
+        self.net = net
+        terms = list(losses.values()) if isinstance(losses, Mapping) else list(losses)
+        terms = [t for t in terms if t is not None]
+        if not terms:
+            raise ValueError("loss: no loss terms configured; expected at least one term")
+        names = [t.name for t in terms]
+        if len(set(names)) != len(names):
+            raise ValueError(f"loss: term names must be unique, got {names}")
+        self.loss_terms = terms
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.postprocess_cfg = dict(postprocess or {})
+        metric_kwargs = dict(metrics or {})
+        self.val_metrics = MotionNetMetrics(**metric_kwargs)
+        self.test_metrics = MotionNetMetrics(**metric_kwargs)
+        self.speed_warmup = speed_warmup
+        self._test_times: list[float] = []
+
+    # ------------------------------------------------------------------ forward
+    def forward(self, bev: torch.Tensor) -> MotionNetOutput:
+        return self.net(bev)
+
+    @property
+    def needs_pair(self) -> bool:
+        return any(getattr(t, "needs_pair", False) for t in self.loss_terms)
+
+    def compute_losses(
+        self, outputs: MotionNetOutput, batch: dict[str, Any], single_clip: bool = False
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Weighted sum of the terms and the unweighted value of each.
+
+        ``single_clip`` leaves out the terms that need a train pair (evaluation has none).
+        """
+        terms = [t for t in self.loss_terms if not (single_clip and getattr(t, "needs_pair", 0))]
+        values = {t.name: t(outputs, batch) for t in terms}
+        total = sum(t.weight * values[t.name] for t in terms)
+        return total, values
+
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
+        outputs = self(batch["bev"])
+        if self.needs_pair:
+            if "pair" not in batch:
+                raise ValueError(
+                    "a loss term needs train pairs but the batch has none: set data.pairs=true"
+                )
+            batch["pair"]["outputs"] = self(batch["pair"]["bev"])
+        total, values = self.compute_losses(outputs, batch)
+        bs = batch["bev"].shape[0]
+        for name, value in values.items():
+            self.log(f"train/loss_{name}", value, batch_size=bs)
+        self.log("train/loss", total, prog_bar=True, batch_size=bs)
+        return total
+
+    # --------------------------------------------------------------- evaluation
+    def predict_abs_disp(self, outputs: MotionNetOutput) -> torch.Tensor:
+        """Absolute, jitter-suppressed displacement ``[B, 20, 2, H, W]``."""
+        return suppress_jitter(
+            outputs.absolute_disp(), outputs.cls, outputs.state, **self.postprocess_cfg
+        )
+
+    def _evaluate(
+        self, batch: dict[str, Any], outputs: MotionNetOutput, metric: MotionNetMetrics, stage: str
+    ) -> None:
+        bs = batch["bev"].shape[0]
+        total, values = self.compute_losses(outputs, batch, single_clip=True)
+        for name, value in values.items():
+            self.log(f"{stage}/loss_{name}", value, batch_size=bs)
+        self.log(f"{stage}/loss", total, batch_size=bs)
+        metric.update(
+            self.predict_abs_disp(outputs),
+            outputs.cls,
+            batch["disp"],
+            batch["valid"],
+            batch["cat"],
+            batch["non_empty"],
+        )
+
+    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
+        self._evaluate(batch, self(batch["bev"]), self.val_metrics, "val")
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_metrics(self.val_metrics, "val")
+
+    def on_test_epoch_start(self) -> None:
+        self._test_times = []
+
+    def test_step(self, batch: dict[str, Any], batch_idx: int) -> None:
+        timed = batch["bev"].shape[0] == 1 and batch_idx >= self.speed_warmup
+        if timed and batch["bev"].is_cuda:
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        outputs = self(batch["bev"])
+        if timed:
+            if batch["bev"].is_cuda:
+                torch.cuda.synchronize()
+            self._test_times.append(time.perf_counter() - start)
+        self._evaluate(batch, outputs, self.test_metrics, "test")
+
+    def on_test_epoch_end(self) -> None:
+        self._log_metrics(self.test_metrics, "test")
+        if self._test_times:
+            times = torch.tensor(self._test_times)
+            self.log("test/seconds_per_clip", times.median().item())
+
+    def _log_metrics(self, metric: MotionNetMetrics, stage: str) -> None:
+        results = metric.compute()
+        for key, value in results.items():
+            value = torch.as_tensor(value, dtype=torch.float32)
+            if torch.isfinite(value):
+                self.log(f"{stage}/{key}", value)
+        metric.reset()
+
+    # ---------------------------------------------------------------- optimizer
+    def configure_optimizers(self):
+        optimizer = self.optimizer_factory(params=self.parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer=optimizer)
+        return {
+            "optimizer": optimizer,
+            "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"},
+        }

@@ -1,0 +1,141 @@
+"""`motionnet-train`: the Hydra training app (fit, then test, then the paper-style table)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import hydra
+import lightning as L
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from motionnet_pl.utils.config import register_resolvers
+from motionnet_pl.utils.errors import friendly_errors
+
+log = logging.getLogger(__name__)
+register_resolvers()
+
+CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+
+
+def build_module(cfg: DictConfig):
+    """The network and the LightningModule from the model, loss and optim groups."""
+    from motionnet_pl.module import MotionNetModule
+
+    net = instantiate(cfg.model)
+    losses = instantiate(cfg.loss.terms)
+    optimizer = instantiate(cfg.optim.optimizer)
+    scheduler = instantiate(cfg.optim.scheduler) if cfg.optim.get("scheduler") else None
+    return MotionNetModule(
+        net=net,
+        losses=losses,
+        optimizer=optimizer,
+        scheduler=scheduler,
+        postprocess=OmegaConf.to_container(cfg.postprocess, resolve=True),
+        metrics=OmegaConf.to_container(cfg.metrics, resolve=True),
+    )
+
+
+def build_logger(cfg: DictConfig):
+    """The MLflow logger, after checking that its store can be reached."""
+    from motionnet_pl.utils.tracking import check_tracking_uri
+
+    if not cfg.get("logger"):
+        return None
+    check_tracking_uri(cfg.logger.tracking_uri)
+    return instantiate(cfg.logger)
+
+
+def build_callbacks(cfg: DictConfig) -> list[Any]:
+    return [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+
+
+def evaluate_static(datamodule, metrics_cfg: DictConfig) -> dict[str, float]:
+    """The Static Model row: zero motion everywhere, on the test split (no classification)."""
+    from motionnet_pl.metrics import MotionNetMetrics
+
+    metric = MotionNetMetrics(**OmegaConf.to_container(metrics_cfg, resolve=True))
+    for batch in datamodule.test_dataloader():
+        disp = batch["disp"]
+        metric.update(
+            torch.zeros_like(disp),
+            torch.zeros_like(batch["cat"]),
+            disp,
+            batch["valid"],
+            batch["cat"],
+            batch["non_empty"],
+        )
+    results = {k: float(v) for k, v in metric.compute().items()}
+    # The Static Model has no classifier: its accuracy columns stay empty, as in the paper.
+    return {k: (v if k.startswith("err_") else float("nan")) for k, v in results.items()}
+
+
+def report(cfg: DictConfig, logger, rows: dict[str, dict[str, float]], out_dir: Path) -> str:
+    """Print the SPEC section 5 table, write it as Markdown/JSON, log it to MLflow."""
+    from motionnet_pl.metrics import format_table
+    from motionnet_pl.utils.tracking import log_artifact, write_table
+
+    table = format_table(rows)
+    for path in write_table(rows, table, out_dir):
+        log_artifact(logger, path)
+    print("\n" + table + "\n", flush=True)
+    return table
+
+
+def _strip(metrics: dict[str, Any], prefix: str) -> dict[str, float]:
+    return {k[len(prefix) :]: float(v) for k, v in metrics.items() if k.startswith(prefix)}
+
+
+def train(cfg: DictConfig) -> dict[str, Any]:
+    """Instantiate data, module, callbacks, logger and trainer; fit; test; report."""
+    from motionnet_pl.utils.tracking import log_artifact, log_config
+
+    if cfg.get("seed") is not None:
+        L.seed_everything(cfg.seed, workers=True)
+    out_dir = Path(cfg.paths.output_dir)
+
+    datamodule = instantiate(cfg.data)
+    module = build_module(cfg)
+    logger = build_logger(cfg)
+    callbacks = build_callbacks(cfg)
+    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=logger or False)
+    if logger is not None:
+        log_config(logger, cfg, out_dir)
+
+    results: dict[str, Any] = {}
+    if cfg.get("train", True):
+        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        results.update({k: float(v) for k, v in trainer.callback_metrics.items()})
+    best = getattr(trainer.checkpoint_callback, "best_model_path", "") or None
+    if best and logger is not None:
+        log_artifact(logger, best, "checkpoints")
+
+    if cfg.get("test", True):
+        ckpt = best if (best and cfg.get("train", True)) else None
+        if ckpt:
+            state = torch.load(ckpt, map_location="cpu", weights_only=True)["state_dict"]
+            module.load_state_dict(state)
+        tested = trainer.test(module, datamodule=datamodule)
+        ours = _strip(tested[0] if tested else {}, "test/")
+        results.update({f"test/{k}": v for k, v in ours.items()})
+        rows = {}
+        if cfg.get("baseline_static", True):
+            rows["Static Model"] = evaluate_static(datamodule, cfg.metrics)
+        rows[cfg.get("method_name", "MotionNet")] = ours
+        results["table"] = report(cfg, logger, rows, out_dir)
+    return results
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
+@friendly_errors
+def main(cfg: DictConfig) -> float | None:
+    results = train(cfg)
+    metric = cfg.get("optimized_metric")
+    return results.get(metric) if metric else None
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Small helpers shared by the Hydra apps: config handling and experiment tracking."""

@@ -1,0 +1,44 @@
+"""Config helpers: OmegaConf resolvers, flattening for MLflow params."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+
+def _cells(value_range: Any, size: Any) -> int:
+    lo, hi = (float(v) for v in value_range)
+    return math.ceil(round((hi - lo) / float(size), 6))
+
+
+def register_resolvers() -> None:
+    """``${grid_cells:${data.grid.z_range},0.4}`` -> number of cells along that axis."""
+    if not OmegaConf.has_resolver("grid_cells"):
+        OmegaConf.register_new_resolver("grid_cells", _cells)
+
+
+def flatten(cfg: DictConfig | Mapping | Any, prefix: str = "", sep: str = ".") -> dict[str, Any]:
+    """Flatten a resolved config into ``{"model.backbone.in_channels": 13, ...}``."""
+    if isinstance(cfg, DictConfig | ListConfig):
+        cfg = OmegaConf.to_container(cfg, resolve=True)
+    out: dict[str, Any] = {}
+    if isinstance(cfg, Mapping):
+        items = cfg.items()
+    elif isinstance(cfg, list | tuple) and any(isinstance(v, Mapping | list) for v in cfg):
+        items = ((str(i), v) for i, v in enumerate(cfg))
+    else:
+        return {prefix.rstrip(sep): cfg}
+    for key, value in items:
+        name = f"{prefix}{key}"
+        if (
+            isinstance(value, Mapping | list | tuple)
+            and value
+            and (isinstance(value, Mapping) or any(isinstance(v, Mapping | list) for v in value))
+        ):
+            out.update(flatten(value, f"{name}{sep}", sep))
+        else:
+            out[name] = value
+    return out

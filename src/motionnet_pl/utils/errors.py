@@ -1,0 +1,43 @@
+"""Turn the platform's own errors into one clear line instead of a traceback wall."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from typing import Any
+
+
+def user_error_types() -> tuple[type[BaseException], ...]:
+    """Errors that mean bad input or config, reported without a traceback."""
+    from motionnet_pl.checkpoints import CheckpointError
+    from motionnet_pl.utils.tracking import TrackingError
+
+    types: list[type[BaseException]] = [CheckpointError, TrackingError, FileNotFoundError]
+    try:
+        from motionnet_pl.data.cache import CacheError
+
+        types.append(CacheError)
+    except ImportError:
+        pass
+    try:
+        from motionnet_pl.data.nuscenes import NuScenesFormatError
+
+        types.append(NuScenesFormatError)
+    except ImportError:
+        pass
+    return tuple(types)
+
+
+def friendly_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Decorator for console entry points: known errors print ``error: ...`` and exit 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except user_error_types() as err:
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(2)
+
+    return wrapper
