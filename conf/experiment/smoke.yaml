@@ -10,7 +10,7 @@ data:
   grid:
     x_range: [-8.0, 8.0]
     y_range: [-8.0, 8.0]
-  batch_size: 2
+  batch_size: 1
   workers: 1
 
 trainer:

@@ -33,8 +33,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     if logger is not None:
         log_config(logger, cfg, out_dir)
         logger.experiment.set_tag(logger.run_id, "checkpoint_format", fmt)
-    tested = trainer.test(module, datamodule=datamodule)
-    ours = {k[len("test/") :]: float(v) for k, v in (tested[0] if tested else {}).items()}
+    trainer.test(module, datamodule=datamodule)
+    ours = dict(module.test_results)
     rows = {}
     if cfg.get("baseline_static", True):
         rows["Static Model"] = evaluate_static(datamodule, cfg.metrics)

@@ -8,6 +8,7 @@ in ``batch["pair"]["outputs"]``.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -62,6 +63,8 @@ class MotionNetModule(L.LightningModule):
         self.test_metrics = MotionNetMetrics(**metric_kwargs)
         self.speed_warmup = speed_warmup
         self._test_times: list[float] = []
+        # The last test evaluation, NaN included (a group with no cells), for reports.
+        self.test_results: dict[str, float] = {}
 
     # ------------------------------------------------------------------ forward
     def forward(self, bev: torch.Tensor) -> MotionNetOutput:
@@ -144,18 +147,20 @@ class MotionNetModule(L.LightningModule):
         self._evaluate(batch, outputs, self.test_metrics, "test")
 
     def on_test_epoch_end(self) -> None:
-        self._log_metrics(self.test_metrics, "test")
+        self.test_results = self._log_metrics(self.test_metrics, "test")
         if self._test_times:
-            times = torch.tensor(self._test_times)
-            self.log("test/seconds_per_clip", times.median().item())
+            seconds = torch.tensor(self._test_times).median().item()
+            self.test_results["s_per_clip"] = seconds
+            self.log("test/seconds_per_clip", seconds)
 
-    def _log_metrics(self, metric: MotionNetMetrics, stage: str) -> None:
-        results = metric.compute()
+    def _log_metrics(self, metric: MotionNetMetrics, stage: str) -> dict[str, float]:
+        """Log the finite results (MLflow takes no NaN); return them all."""
+        results = {k: float(v) for k, v in metric.compute().items()}
         for key, value in results.items():
-            value = torch.as_tensor(value, dtype=torch.float32)
-            if torch.isfinite(value):
+            if math.isfinite(value):
                 self.log(f"{stage}/{key}", value)
         metric.reset()
+        return results
 
     # ---------------------------------------------------------------- optimizer
     def configure_optimizers(self):

@@ -10,6 +10,7 @@ import hydra
 import lightning as L
 import torch
 from hydra.utils import instantiate
+from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf
 
 from motionnet_pl.utils.config import register_resolvers
@@ -43,14 +44,18 @@ def build_logger(cfg: DictConfig):
     """The MLflow logger, after checking that its store can be reached."""
     from motionnet_pl.utils.tracking import check_tracking_uri
 
-    if not cfg.get("logger"):
-        return None
+    if not cfg.get("logger") or "_target_" not in cfg.logger:
+        return None  # no logger group (an experiment may still set a field of it)
     check_tracking_uri(cfg.logger.tracking_uri)
     return instantiate(cfg.logger)
 
 
-def build_callbacks(cfg: DictConfig) -> list[Any]:
-    return [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+def build_callbacks(cfg: DictConfig, has_logger: bool = True) -> list[Any]:
+    """The callbacks group; the LR monitor needs a logger and is left out without one."""
+    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+    if not has_logger:
+        callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
+    return callbacks
 
 
 def evaluate_static(datamodule, metrics_cfg: DictConfig) -> dict[str, float]:
@@ -85,10 +90,6 @@ def report(cfg: DictConfig, logger, rows: dict[str, dict[str, float]], out_dir: 
     return table
 
 
-def _strip(metrics: dict[str, Any], prefix: str) -> dict[str, float]:
-    return {k[len(prefix) :]: float(v) for k, v in metrics.items() if k.startswith(prefix)}
-
-
 def train(cfg: DictConfig) -> dict[str, Any]:
     """Instantiate data, module, callbacks, logger and trainer; fit; test; report."""
     from motionnet_pl.utils.tracking import log_artifact, log_config
@@ -100,7 +101,7 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     datamodule = instantiate(cfg.data)
     module = build_module(cfg)
     logger = build_logger(cfg)
-    callbacks = build_callbacks(cfg)
+    callbacks = build_callbacks(cfg, has_logger=logger is not None)
     trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=logger or False)
     if logger is not None:
         log_config(logger, cfg, out_dir)
@@ -118,8 +119,8 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         if ckpt:
             state = torch.load(ckpt, map_location="cpu", weights_only=True)["state_dict"]
             module.load_state_dict(state)
-        tested = trainer.test(module, datamodule=datamodule)
-        ours = _strip(tested[0] if tested else {}, "test/")
+        trainer.test(module, datamodule=datamodule)
+        ours = dict(module.test_results)
         results.update({f"test/{k}": v for k, v in ours.items()})
         rows = {}
         if cfg.get("baseline_static", True):

@@ -1,0 +1,111 @@
+"""``motionnet-data``: generate a synthetic world, build the clip cache, show a cache."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from motionnet_pl.data.grid import Grid
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="motionnet-data", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("synth", help="write a synthetic world in nuScenes format")
+    s.add_argument("--out", required=True, help="dataset root to write")
+    s.add_argument("--scenes", type=int, default=10, help="number of scenes")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--duration", type=float, default=20.0, help="scene length, seconds")
+    s.add_argument("--workers", type=int, default=1)
+
+    c = sub.add_parser("preprocess", help="build (or complete) the clip cache of a dataset")
+    c.add_argument("--root", required=True, help="nuScenes-format dataset root")
+    c.add_argument("--out", required=True, help="cache directory")
+    c.add_argument("--version", default=None, help="v1.0-* folder (default: picked)")
+    c.add_argument("--workers", type=int, default=1)
+    c.add_argument("--frames", type=int, default=5, help="input frames")
+    c.add_argument("--spacing", type=int, default=4, help="sweeps between input frames")
+    c.add_argument("--future", type=int, default=20, help="future steps (sweeps)")
+    c.add_argument("--no-ego-compensation", action="store_true")
+    c.add_argument("--grid-crop", type=float, default=32.0, help="half width of the x/y crop, m")
+    c.add_argument(
+        "--voxel", type=float, nargs=3, default=(0.25, 0.25, 0.4), metavar=("X", "Y", "Z")
+    )
+    c.add_argument("--on-error", choices=("skip", "raise"), default="skip")
+    c.add_argument("--no-progress", action="store_true")
+
+    i = sub.add_parser("info", help="print the counts and skipped items of a cache")
+    i.add_argument("--cache", required=True, help="cache directory")
+    return p
+
+
+def _synth(args) -> None:
+    from motionnet_pl.data.synth import generate_dataset
+
+    generate_dataset(
+        args.out,
+        num_scenes=args.scenes,
+        seed=args.seed,
+        duration_s=args.duration,
+        workers=args.workers,
+    )
+    print(f"wrote {args.scenes} synthetic scenes to {args.out}")
+
+
+def _preprocess(args) -> None:
+    from motionnet_pl.data.preprocess import preprocess
+
+    crop = (-args.grid_crop, args.grid_crop)
+    manifest = preprocess(
+        args.root,
+        args.out,
+        grid=Grid(x_range=crop, y_range=crop, voxel_size=tuple(args.voxel)),
+        num_frames=args.frames,
+        frame_spacing=args.spacing,
+        future_steps=args.future,
+        ego_compensation=not args.no_ego_compensation,
+        workers=args.workers,
+        progress=not args.no_progress,
+        on_error=args.on_error,
+        version=args.version,
+    )
+    _print_counts(manifest)
+
+
+def _print_counts(manifest: dict) -> None:
+    for split, c in manifest["counts"].items():
+        if isinstance(c, dict):
+            print(f"{split}: {c['scenes']} scenes, {c['clips']} clips, {c['pairs']} pairs")
+    print(f"skipped: {len(manifest['skipped'])}")
+
+
+def _info(args) -> None:
+    from motionnet_pl.data.preprocess import load_cache
+
+    manifest = load_cache(args.cache)
+    cfg = manifest["config"]
+    print(
+        f"cache {args.cache} ({cfg['source_root']}, {cfg['version']}), fingerprint "
+        f"{manifest['fingerprint'][:12]}"
+    )
+    print("config: " + json.dumps({k: v for k, v in cfg.items() if k != "source_root"}))
+    _print_counts(manifest)
+    for s in manifest["skipped"]:
+        print(f"  {s['item']}: {s['reason']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status (2 with a one-line message on bad input)."""
+    args = _parser().parse_args(argv)
+    try:
+        {"synth": _synth, "preprocess": _preprocess, "info": _info}[args.command](args)
+    except (ValueError, OSError, KeyError) as e:
+        print(f"motionnet-data {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

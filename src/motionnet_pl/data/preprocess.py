@@ -1,0 +1,498 @@
+"""Clips, the cache and the manifest: nuScenes-format sweeps -> one sparse ``.npz`` per clip.
+
+A clip is centred on a current LiDAR sweep ``s`` of a scene (ARCHITECTURE.md "Clips and the
+cache"): its input is the occupancy of sweeps ``s - spacing * k`` (k = T-1 .. 0, oldest first),
+moved into the current sensor frame; its targets come from the current sweep's points and the
+boxes at sweeps ``s .. s + future_steps`` in the current sensor frame. Current sweeps are
+keyframes (every ``train_keyframe_stride``-th for train, ``eval_keyframe_stride``-th for
+val/test) with ``history`` sweeps back (including the current) and ``future_steps`` forward.
+A train clip at keyframe ``s`` is paired with the clip at ``s + 1`` (SPEC section 2).
+
+The cache is resumable: a clip file that exists and reads back valid is kept, not recomputed.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+import time
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from motionnet_pl.data import cache
+from motionnet_pl.data.bev import occupancy
+from motionnet_pl.data.cache import CacheError
+from motionnet_pl.data.geometry import transform_boxes
+from motionnet_pl.data.grid import Grid
+from motionnet_pl.data.nuscenes import NuScenesReader
+from motionnet_pl.data.targets import compute_sparse_targets
+
+log = logging.getLogger(__name__)
+
+CACHE_FORMAT = 1
+SPLIT_NAMES = ("train", "val", "test")
+# Errors a bad scene or clip raises (format, point cloud, category, cache); other exceptions are
+# bugs and always propagate.
+DATA_ERRORS = (ValueError, OSError, KeyError, EOFError)
+
+
+def packaged_splits() -> dict[str, list[str]]:
+    """The nuScenes split of this package (``data/splits/nuscenes.json``): split -> names."""
+    text = resources.files("motionnet_pl.data").joinpath("splits/nuscenes.json").read_text()
+    doc = json.loads(text)
+    return {k: list(doc[k]) for k in SPLIT_NAMES}
+
+
+def resolve_splits(root: str | Path, splits: dict | None) -> dict[str, list[str]]:
+    """``splits`` as given, else ``root/splits.json`` when present, else the packaged split."""
+    if splits is None:
+        path = Path(root) / "splits.json"
+        if path.is_file():
+            doc = cache.read_json(path)
+            if not isinstance(doc, dict):
+                raise CacheError(f"{path}: expected an object {{split: [scene names]}}")
+            splits = {k: v for k, v in doc.items() if k in SPLIT_NAMES}
+        else:
+            splits = packaged_splits()
+    out = {}
+    for name, scenes in splits.items():
+        if not isinstance(scenes, list | tuple) or not all(isinstance(s, str) for s in scenes):
+            raise ValueError(f"splits[{name!r}] must be a list of scene names, got {scenes!r}")
+        out[str(name)] = list(scenes)
+    return out
+
+
+@dataclass(frozen=True)
+class ClipSettings:
+    """What a clip is: grid, input frames and their spacing (sweeps), future steps (sweeps)."""
+
+    grid: Grid = field(default_factory=Grid)
+    num_frames: int = 5
+    frame_spacing: int = 4
+    future_steps: int = 20
+    ego_compensation: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("num_frames", "frame_spacing", "future_steps"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        """Input layout T, Z, H, W."""
+        return (self.num_frames, self.grid.Z, self.grid.H, self.grid.W)
+
+
+class ClipBuilder:
+    """Builds the cache arrays of one clip from a reader; times its phases in ``timings`` (s)."""
+
+    def __init__(self, reader: NuScenesReader, settings: ClipSettings) -> None:
+        self.reader = reader
+        self.settings = settings
+        self.timings = {"read_sweeps": 0.0, "boxes": 0.0, "occupancy": 0.0, "targets": 0.0}
+        self._boxes: dict[str, dict[str, np.ndarray]] = {}
+
+    def _boxes_at(self, sd: dict) -> dict[str, np.ndarray]:
+        # The two clips of a pair share 20 of their 21 box steps: remember them per sweep.
+        boxes = self._boxes.get(sd["token"])
+        if boxes is None:
+            if len(self._boxes) > 64:
+                self._boxes.clear()
+            boxes = self._boxes[sd["token"]] = self.reader.boxes_at(sd)
+        return boxes
+
+    def build(self, sweeps: list[dict], s: int, instance_ids: dict[str, int]) -> dict:
+        """Cache arrays of the clip at sweep index ``s`` of ``sweeps`` (see ``cache``).
+
+        ``instance_ids`` maps instance tokens to scene-global ids (>= 1).
+        """
+        st, r, g = self.settings, self.reader, self.settings.grid
+        current = sweeps[s]
+        t0 = time.perf_counter()
+        frames = [
+            r.points_in_frame(sweeps[s - st.frame_spacing * k], current, st.ego_compensation)
+            for k in range(st.num_frames - 1, -1, -1)
+        ]
+        # The current frame's points (last) are also the target points: same close filter.
+        points = frames[-1]
+        pose = r.sensor_to_global(current)
+        t1 = time.perf_counter()
+        now = self._boxes_at(current)
+        tokens = list(now)
+        boxes = np.full((len(tokens), st.future_steps + 1, 10), np.nan)
+        for j in range(st.future_steps + 1):
+            at = now if j == 0 else self._boxes_at(sweeps[s + j])
+            for k, tok in enumerate(tokens):
+                box = at.get(tok)
+                if box is not None:
+                    boxes[k, j] = box
+        boxes = transform_boxes(np.linalg.inv(pose), boxes)
+        categories = np.array([r.instance_class(tok) for tok in tokens], dtype=np.int64)
+        t2 = time.perf_counter()
+        occ = np.stack([occupancy(p, g) for p in frames])
+        occ_idx = np.flatnonzero(occ).astype(np.uint32)
+        t3 = time.perf_counter()
+        sparse = compute_sparse_targets(points, boxes, categories, g, st.future_steps)
+        # Box index + 1 -> scene-global id, so the two clips of a pair share ids.
+        lut = np.array([0] + [instance_ids[tok] for tok in tokens], dtype=np.int32)
+        t4 = time.perf_counter()
+        self.timings["read_sweeps"] += t1 - t0
+        self.timings["boxes"] += t2 - t1
+        self.timings["occupancy"] += t3 - t2
+        self.timings["targets"] += t4 - t3
+        return {
+            "occ": occ_idx,
+            "cells": sparse["cells"].astype(np.int32),
+            "cat": sparse["cat"].astype(np.float32),
+            "instance": lut[sparse["instance"]],
+            "state": sparse["state"].astype(np.uint8),
+            "disp": sparse["disp"].astype(np.float32),
+            "valid": sparse["valid"].astype(bool),
+            "sensor_to_global": np.asarray(pose, dtype=np.float64),
+            "timestamp": np.array(int(current["timestamp"]), dtype=np.int64),
+            "shape": np.array(st.shape, dtype=np.int64),
+        }
+
+
+def scene_instance_ids(reader: NuScenesReader, scene: dict) -> dict[str, int]:
+    """Scene-global instance ids: 1 + order of first annotation over the scene's keyframes."""
+    ids: dict[str, int] = {}
+    token = scene["first_sample_token"]
+    while token:
+        sample = reader.get("sample", token)
+        for ann in reader.sample_annotations(token):
+            ids.setdefault(ann["instance_token"], len(ids) + 1)
+        token = sample["next"]
+    return ids
+
+
+def clip_indices(
+    sweeps: list[dict], history: int, future_steps: int, stride: int, pair: bool
+) -> list[int]:
+    """Sweep indices of the current sweeps of a scene's clips.
+
+    Keyframes with ``history`` sweeps back (including the current) and ``future_steps`` forward
+    (``future_steps + 1`` for a pair, whose second clip is one sweep later); every ``stride``-th
+    of those is kept, starting with the first.
+    """
+    n = len(sweeps)
+    need = future_steps + (1 if pair else 0)
+    keys = [
+        i
+        for i, sd in enumerate(sweeps)
+        if sd.get("is_key_frame", False) and i >= history - 1 and i + need <= n - 1
+    ]
+    return keys[::stride]
+
+
+def clip_id(scene_name: str, index: int) -> str:
+    return f"{scene_name}_{index:04d}"
+
+
+@dataclass
+class _Job:
+    root: str
+    version: str | None
+    settings: ClipSettings
+    out: str
+    on_error: str
+    train_pairs: bool
+    strides: dict[str, int]
+    history: dict[str, int]
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(job: _Job) -> None:
+    _WORKER["job"] = job
+    _WORKER["reader"] = NuScenesReader(job.root, job.version)
+
+
+def _skip(item: str, err: BaseException) -> dict:
+    return {"item": item, "reason": f"{type(err).__name__}: {err}"}
+
+
+def _process_scene(task: tuple[str, str]) -> dict:
+    """Write the clips of one scene (those not already cached); returns its manifest part."""
+    split, name = task
+    job: _Job = _WORKER["job"]
+    reader: NuScenesReader = _WORKER["reader"]
+    st = job.settings
+    res = {"split": split, "scene": name, "clips": [], "pairs": [], "skipped": []}
+    res.update(written=0, reused=0, timings={})
+    pair = split == "train" and job.train_pairs
+    history = job.history[split]
+    try:
+        scene = reader.scene_by_name(name)
+        sweeps = reader.lidar_sweeps(scene["token"])
+        ids = scene_instance_ids(reader, scene)
+    except DATA_ERRORS as e:
+        if job.on_error == "raise":
+            raise
+        res["skipped"].append(_skip(name, e))
+        return res
+    # The oldest input frame must exist too (frames beyond the history window are allowed).
+    history = max(history, st.frame_spacing * (st.num_frames - 1) + 1)
+    starts = clip_indices(sweeps, history, st.future_steps, job.strides[split], pair)
+    if not starts:
+        res["skipped"].append(
+            {
+                "item": name,
+                "reason": f"scene too short for a clip: {len(sweeps)} sweeps, a clip needs "
+                f"{history} back (including the current keyframe) and "
+                f"{st.future_steps + int(pair)} forward",
+            }
+        )
+        return res
+    builder = ClipBuilder(reader, st)
+    for s in starts:
+        members = [s, s + 1] if pair else [s]
+        ok = []
+        for m in members:
+            cid = clip_id(name, m)
+            path = cache.clip_path(job.out, split, cid)
+            if cache.is_valid_clip(path, st.shape, st.future_steps):
+                res["reused"] += 1
+                ok.append(cid)
+                continue
+            try:
+                cache.write_clip(path, builder.build(sweeps, m, ids))
+            except DATA_ERRORS as e:
+                if job.on_error == "raise":
+                    raise
+                res["skipped"].append(_skip(cid, e))
+                continue
+            res["written"] += 1
+            ok.append(cid)
+        if ok and ok[0] == clip_id(name, s):
+            res["clips"].append(ok[0])
+        if pair and len(ok) == 2:
+            res["pairs"].append(ok)
+    res["timings"] = builder.timings
+    return res
+
+
+def build_config(
+    root: str | Path,
+    version: str,
+    settings: ClipSettings,
+    splits: dict[str, list[str]],
+    train_pairs: bool,
+    train_keyframe_stride: int,
+    eval_keyframe_stride: int,
+    history_train: int,
+    history_eval: int,
+) -> dict:
+    """The cache config (JSON-able): everything that changes what the clip files hold."""
+    return {
+        "format": CACHE_FORMAT,
+        "source_root": str(Path(root).resolve()),
+        "version": version,
+        "grid": settings.grid.to_dict(),
+        "num_frames": settings.num_frames,
+        "frame_spacing": settings.frame_spacing,
+        "future_steps": settings.future_steps,
+        "ego_compensation": settings.ego_compensation,
+        "train_pairs": train_pairs,
+        "train_keyframe_stride": train_keyframe_stride,
+        "eval_keyframe_stride": eval_keyframe_stride,
+        "history_train": history_train,
+        "history_eval": history_eval,
+        "splits_sha256": cache.fingerprint(splits),
+    }
+
+
+def _mismatch_message(out: Path, have: dict, want: dict) -> str:
+    diffs = cache.config_differences(have, want)
+    return (
+        f"cache at {out} was built with {'; '.join(diffs)}; use another --out or delete it"
+        if diffs
+        else f"cache at {out} has a config with another fingerprint; use another --out or delete it"
+    )
+
+
+def _check_or_write_config(out: Path, config: dict) -> None:
+    path = out / cache.CONFIG_NAME
+    want = {"config": config, "fingerprint": cache.fingerprint(config)}
+    if path.exists():
+        have = cache.read_json(path)
+        if not isinstance(have, dict) or have.get("fingerprint") != want["fingerprint"]:
+            raise CacheError(_mismatch_message(out, dict(have.get("config", {})), config))
+        return
+    cache.write_json(path, want)
+
+
+def preprocess(
+    root: str | Path,
+    out: str | Path,
+    grid: Grid | None = None,
+    num_frames: int = 5,
+    frame_spacing: int = 4,
+    future_steps: int = 20,
+    ego_compensation: bool = True,
+    splits: dict[str, list[str]] | None = None,
+    workers: int = 1,
+    progress: bool = True,
+    train_pairs: bool = True,
+    train_keyframe_stride: int = 1,
+    eval_keyframe_stride: int = 2,
+    history_train: int = 30,
+    history_eval: int = 25,
+    on_error: str = "skip",
+    version: str | None = None,
+) -> dict:
+    """Build (or complete) the clip cache of a nuScenes-format dataset; returns the manifest.
+
+    ``root`` is the dataset root, ``out`` the cache directory. ``splits`` maps split -> scene
+    names (default: ``root/splits.json`` if present, else the packaged nuScenes split); listed
+    scenes that the dataset lacks are reported once per split in ``skipped``. Keyframe strides
+    are in keyframes (1 = 2 Hz), ``history_*`` in sweeps including the current one.
+    ``on_error="skip"`` records a bad scene or clip in ``skipped`` with its reason; ``"raise"``
+    lets the error propagate. A cache built with another config is refused (``CacheError``).
+    """
+    if on_error not in ("skip", "raise"):
+        raise ValueError(f"on_error must be 'skip' or 'raise', got {on_error!r}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    settings = ClipSettings(
+        grid or Grid(), num_frames, frame_spacing, future_steps, ego_compensation
+    )
+    out = Path(out)
+    reader = NuScenesReader(root, version)
+    split_scenes = resolve_splits(root, splits)
+    config = build_config(
+        root,
+        reader.version,
+        settings,
+        split_scenes,
+        train_pairs,
+        train_keyframe_stride,
+        eval_keyframe_stride,
+        history_train,
+        history_eval,
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    _check_or_write_config(out, config)
+    cache.remove_temp_files(out)
+
+    known = {s["name"] for s in reader.scenes}
+    skipped: list[dict] = []
+    tasks: list[tuple[str, str]] = []
+    for split, names in split_scenes.items():
+        absent = [n for n in names if n not in known]
+        if absent:
+            skipped.append(
+                {
+                    "item": f"split {split}",
+                    "reason": f"{len(absent)} of {len(names)} listed scenes are not in the "
+                    f"dataset: {', '.join(absent[:5])}{', ...' if len(absent) > 5 else ''}",
+                }
+            )
+        tasks += [(split, n) for n in names if n in known]
+
+    job = _Job(
+        root=str(root),
+        version=reader.version,
+        settings=settings,
+        out=str(out),
+        on_error=on_error,
+        train_pairs=train_pairs,
+        strides={
+            s: train_keyframe_stride if s == "train" else eval_keyframe_stride for s in split_scenes
+        },
+        history={s: history_train if s == "train" else history_eval for s in split_scenes},
+    )
+    results = _run(tasks, job, reader, workers, progress)
+
+    order = {t: i for i, t in enumerate(tasks)}
+    results.sort(key=lambda r: order[(r["split"], r["scene"])])
+    manifest_splits = {s: {"clips": [], "pairs": []} for s in split_scenes}
+    for r in results:
+        manifest_splits[r["split"]]["clips"] += r["clips"]
+        manifest_splits[r["split"]]["pairs"] += r["pairs"]
+        skipped += r["skipped"]
+    counts = {
+        s: {
+            "scenes": sum(1 for t in tasks if t[0] == s),
+            "clips": len(v["clips"]),
+            "pairs": len(v["pairs"]),
+        }
+        for s, v in manifest_splits.items()
+    }
+    counts["skipped"] = len(skipped)
+    manifest = {
+        "format": CACHE_FORMAT,
+        "config": config,
+        "fingerprint": cache.fingerprint(config),
+        "splits": manifest_splits,
+        "counts": counts,
+        "skipped": skipped,
+    }
+    cache.write_manifest(out, manifest)
+    written = sum(r["written"] for r in results)
+    reused = sum(r["reused"] for r in results)
+    log.info(
+        "cache %s: %d clip files written, %d reused, %d skipped", out, written, reused, len(skipped)
+    )
+    return manifest
+
+
+def _run(tasks: list, job: _Job, reader: NuScenesReader, workers: int, progress: bool) -> list:
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(tasks), unit="scene", desc="preprocess", disable=not progress)
+    results = []
+    try:
+        if workers == 1 or len(tasks) <= 1:
+            _WORKER["job"], _WORKER["reader"] = job, reader
+            try:
+                for task in tasks:
+                    results.append(_process_scene(task))
+                    bar.update()
+            finally:
+                _WORKER.clear()
+        else:
+            # spawn: no inherited threads or locks; each worker opens its own reader.
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(min(workers, len(tasks)), _worker_init, (job,)) as pool:
+                for r in pool.imap_unordered(_process_scene, tasks):
+                    results.append(r)
+                    bar.update()
+    finally:
+        bar.close()
+    return results
+
+
+def load_cache(out: str | Path, expected_config: dict | None = None) -> dict:
+    """The manifest of the cache at ``out``, checked against ``expected_config`` (the fields
+    given there must match; a full config means the same fingerprint)."""
+    out = Path(out)
+    if not (out / cache.MANIFEST_NAME).is_file():
+        root = "ROOT"
+        cfg_path = out / cache.CONFIG_NAME
+        if cfg_path.is_file():
+            try:
+                root = cache.read_json(cfg_path)["config"]["source_root"]
+            except (CacheError, KeyError, TypeError):
+                pass
+        raise CacheError(
+            f"no cache at {out}: run `motionnet-data preprocess --root {root} --out {out}`"
+        )
+    manifest = cache.read_manifest(out)
+    if cache.fingerprint(manifest["config"]) != manifest["fingerprint"]:
+        raise CacheError(f"{out / cache.MANIFEST_NAME}: fingerprint does not match its config")
+    if expected_config is not None:
+        have = manifest["config"]
+        diffs = cache.config_differences(
+            {k: have.get(k, "<unset>") for k in expected_config}, expected_config
+        )
+        if diffs:
+            raise CacheError(
+                f"cache at {out} was built with {'; '.join(diffs)}; use another --out or delete it"
+            )
+    return manifest

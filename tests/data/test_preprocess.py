@@ -1,0 +1,223 @@
+"""Preprocessing a tiny synthetic world into the clip cache: clips, resume, refusal, skips, CLI.
+
+The world: 2 scenes of 3.5 s = 71 sweeps (indices 0..70), keyframes every 10 sweeps (0, 10, ..,
+70). Train (history 30, 20 future + 1 for the pair): keyframes 29 <= s <= 49 -> 30, 40, two
+pairs (30, 31), (40, 41). Val (history 25, stride 2): 24 <= s <= 50 -> 30, 40, 50 -> 30, 50.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from motionnet_pl.data import cache
+from motionnet_pl.data.bev import occupancy
+from motionnet_pl.data.cache import CacheError
+from motionnet_pl.data.cli import main as cli_main
+from motionnet_pl.data.geometry import transform_points
+from motionnet_pl.data.grid import Grid
+from motionnet_pl.data.nuscenes import NuScenesReader, PointCloudError
+from motionnet_pl.data.preprocess import clip_indices, load_cache, preprocess, scene_instance_ids
+from motionnet_pl.data.synth import generate_dataset
+
+GRID = Grid(x_range=(-16, 16), y_range=(-16, 16))  # H = W = 128, Z = 13
+TRAIN_CLIPS = ["synth-0000_0030", "synth-0000_0040"]
+TRAIN_PAIRS = [["synth-0000_0030", "synth-0000_0031"], ["synth-0000_0040", "synth-0000_0041"]]
+VAL_CLIPS = ["synth-0001_0030", "synth-0001_0050"]
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    path = tmp_path_factory.mktemp("world")
+    # splits (0.5, 0.5, 0): synth-0000 is train, synth-0001 val, through root/splits.json.
+    generate_dataset(
+        path, num_scenes=2, duration_s=3.5, seed=0, progress=False, splits=(0.5, 0.5, 0.0)
+    )
+    return path
+
+
+@pytest.fixture(scope="module")
+def built(root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("cache")
+    manifest = preprocess(root, out, grid=GRID, progress=False)
+    return out, manifest
+
+
+def _npz_files(out):
+    return sorted(p.relative_to(out).as_posix() for p in out.rglob("*.npz"))
+
+
+def _mtimes(out):
+    return {p: p.stat().st_mtime_ns for p in out.rglob("*.npz")}
+
+
+def test_clip_indices_rule():
+    sweeps = [{"is_key_frame": i % 10 == 0} for i in range(100)]  # keyframes 0, 10, .., 90
+    assert clip_indices(sweeps, 30, 20, 1, pair=True) == [30, 40, 50, 60, 70]  # s + 21 <= 99
+    assert clip_indices(sweeps, 25, 20, 2, pair=False) == [30, 50, 70]  # 24 <= s <= 79
+    assert clip_indices(sweeps[:50], 30, 20, 1, pair=True) == []
+
+
+def test_manifest_lists_clips_and_pairs(built):
+    out, manifest = built
+    assert manifest["splits"]["train"] == {"clips": TRAIN_CLIPS, "pairs": TRAIN_PAIRS}
+    assert manifest["splits"]["val"] == {"clips": VAL_CLIPS, "pairs": []}
+    assert manifest["splits"]["test"] == {"clips": [], "pairs": []}
+    assert manifest["counts"]["train"] == {"scenes": 1, "clips": 2, "pairs": 2}
+    assert manifest["counts"]["val"] == {"scenes": 1, "clips": 2, "pairs": 0}
+    assert manifest["skipped"] == [] and manifest["counts"]["skipped"] == 0
+    assert manifest["config"]["num_frames"] == 5 and manifest["config"]["grid"] == GRID.to_dict()
+    assert json.loads((out / "manifest.json").read_text()) == manifest
+    expected = [f"train/synth-0000/{c}.npz" for c in ("synth-0000_0030", "synth-0000_0031")]
+    expected += [f"train/synth-0000/{c}.npz" for c in ("synth-0000_0040", "synth-0000_0041")]
+    expected += [f"val/synth-0001/{c}.npz" for c in VAL_CLIPS]
+    assert _npz_files(out) == sorted(expected)
+    assert not list(out.rglob(cache.TEMP_PREFIX + "*"))
+
+
+def test_clip_content_matches_the_reader(root, built):
+    out, _ = built
+    reader = NuScenesReader(root)
+    scene = reader.scene_by_name("synth-0000")
+    sweeps = reader.lidar_sweeps(scene["token"])
+    clip = cache.read_clip(cache.clip_path(out, "train", "synth-0000_0030"), (5, 13, 128, 128), 20)
+    occ = np.zeros(5 * 13 * 128 * 128, bool)
+    occ[clip["occ"]] = True
+    occ = occ.reshape(5, 13, 128, 128)
+    # Frame 4 (last) is sweep 30 itself, frame 0 is sweep 30 - 4 * 4 = 14 moved into sweep 30.
+    np.testing.assert_array_equal(
+        occ[4], occupancy(reader.points_in_frame(sweeps[30], sweeps[30]), GRID)
+    )
+    np.testing.assert_array_equal(
+        occ[0], occupancy(reader.points_in_frame(sweeps[14], sweeps[30]), GRID)
+    )
+    assert not np.array_equal(occ[0], occ[4])
+    np.testing.assert_allclose(clip["sensor_to_global"], reader.sensor_to_global(sweeps[30]))
+    assert int(clip["timestamp"]) == sweeps[30]["timestamp"]
+
+    # A moving instance: its cells' 1 s displacement is its box centre's motion in the sensor
+    # frame of sweep 30 (up to the box's rotation about its own centre: < 0.5 m here).
+    ids = scene_instance_ids(reader, scene)
+    token_of = {v: k for k, v in ids.items()}
+    to_sensor = np.linalg.inv(reader.sensor_to_global(sweeps[30]))
+    best = None
+    for inst in np.unique(clip["instance"][clip["instance"] > 0]):
+        tok = token_of[int(inst)]
+        now, later = reader.boxes_at(sweeps[30]).get(tok), reader.boxes_at(sweeps[50]).get(tok)
+        if now is None or later is None:
+            continue
+        c = transform_points(to_sensor, np.stack([now[:3], later[:3]]))
+        motion = c[1, :2] - c[0, :2]
+        if best is None or np.linalg.norm(motion) > np.linalg.norm(best[1]):
+            best = (inst, motion)
+    assert best is not None, "no instance of the clip has a box at sweeps 30 and 50"
+    inst, motion = best
+    assert np.linalg.norm(motion) > 1.0
+    rows = (clip["instance"] == inst) & clip["valid"][:, 19]
+    assert rows.any() and clip["state"][rows].all()
+    assert np.abs(clip["disp"][rows, 19] - motion).max() < 0.5
+
+    # The pair's second clip shares the scene-global ids of the instances it sees.
+    second = cache.read_clip(cache.clip_path(out, "train", "synth-0000_0031"))
+    common = set(np.unique(clip["instance"])) & set(np.unique(second["instance"]))
+    assert len(common - {0}) >= 1 and max(common) <= len(ids)
+
+
+def test_rerun_reuses_every_clip(root, built):
+    out, manifest = built
+    before = _mtimes(out)
+    again = preprocess(root, out, grid=GRID, progress=False)
+    assert again == manifest
+    assert _mtimes(out) == before
+
+
+def test_other_config_is_refused_naming_the_field(root, built):
+    out, _ = built
+    with pytest.raises(CacheError, match="built with num_frames=5, requested 3; use another --out"):
+        preprocess(root, out, grid=GRID, num_frames=3, progress=False)
+    with pytest.raises(CacheError, match="grid.x_range"):
+        preprocess(root, out, progress=False)
+
+
+def test_damaged_clips_are_rebuilt(root, built):
+    out, manifest = built
+    damaged = cache.clip_path(out, "train", "synth-0000_0030")
+    deleted = cache.clip_path(out, "train", "synth-0000_0041")
+    original = cache.read_clip(damaged)
+    damaged.write_bytes(damaged.read_bytes()[:100])
+    deleted.unlink()
+    (damaged.parent / (cache.TEMP_PREFIX + "synth-0000_0030.npz.x")).write_bytes(b"half")
+    before = {p: t for p, t in _mtimes(out).items() if p != damaged}
+    assert preprocess(root, out, grid=GRID, progress=False) == manifest
+    after = _mtimes(out)
+    assert {p: after[p] for p in before} == before
+    rebuilt = cache.read_clip(damaged)
+    for key, value in original.items():
+        np.testing.assert_array_equal(rebuilt[key], value, err_msg=key)
+    assert cache.is_valid_clip(deleted)
+    assert not list(out.rglob(cache.TEMP_PREFIX + "*"))
+
+
+def test_bad_sweep_file_is_a_counted_skip_or_raises(root, tmp_path):
+    reader = NuScenesReader(root)
+    sweeps = reader.lidar_sweeps(reader.scene_by_name("synth-0001")["token"])
+    bad = root / sweeps[50]["filename"]  # the current sweep of val clip synth-0001_0050
+    data = bad.read_bytes()
+    splits = {"val": ["synth-0001"]}
+    try:
+        bad.write_bytes(data[:-3])
+        manifest = preprocess(root, tmp_path, grid=GRID, splits=splits, progress=False)
+        assert manifest["splits"]["val"]["clips"] == ["synth-0001_0030"]
+        assert manifest["counts"]["skipped"] == 1
+        (skip,) = manifest["skipped"]
+        assert skip["item"] == "synth-0001_0050"
+        assert bad.name in skip["reason"] and "truncated" in skip["reason"]
+        assert _npz_files(tmp_path) == ["val/synth-0001/synth-0001_0030.npz"]
+        with pytest.raises(PointCloudError, match=bad.name):
+            preprocess(root, tmp_path, grid=GRID, splits=splits, progress=False, on_error="raise")
+        assert cache.is_valid_clip(cache.clip_path(tmp_path, "val", "synth-0001_0030"))
+    finally:
+        bad.write_bytes(data)
+
+
+def test_short_and_absent_scenes_are_reported(root, tmp_path):
+    splits = {"train": ["synth-0000", "scene-0999"]}
+    manifest = preprocess(
+        root, tmp_path, grid=GRID, splits=splits, history_train=80, progress=False
+    )
+    assert manifest["counts"]["train"] == {"scenes": 1, "clips": 0, "pairs": 0}
+    items = {s["item"]: s["reason"] for s in manifest["skipped"]}
+    assert "1 of 2 listed scenes are not in the dataset: scene-0999" in items["split train"]
+    assert "scene too short for a clip: 71 sweeps" in items["synth-0000"]
+
+
+def test_load_cache(built, tmp_path):
+    out, manifest = built
+    assert load_cache(out) == manifest
+    assert load_cache(out, {"num_frames": 5, "grid": GRID.to_dict()}) == manifest
+    with pytest.raises(CacheError, match="num_frames=5, requested 3"):
+        load_cache(out, {"num_frames": 3})
+    with pytest.raises(CacheError, match=f"no cache at {tmp_path}: run `motionnet-data preprocess"):
+        load_cache(tmp_path)
+
+
+def test_cli_info_and_error(built, tmp_path, capsys):
+    out, _ = built
+    assert cli_main(["info", "--cache", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "train: 1 scenes, 2 clips, 2 pairs" in text and "skipped: 0" in text
+    assert cli_main(["info", "--cache", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no cache at" in err
+
+
+def test_two_workers_give_the_same_cache(root, built, tmp_path):
+    _, manifest = built
+    again = preprocess(root, tmp_path, grid=GRID, workers=2, progress=False)
+    assert again["splits"] == manifest["splits"] and again["skipped"] == []
+    a = cache.read_clip(cache.clip_path(tmp_path, "val", "synth-0001_0050"))
+    b = cache.read_clip(cache.clip_path(built[0], "val", "synth-0001_0050"))
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)

@@ -1,0 +1,311 @@
+"""The synthetic world: nuScenes tables that hold together, sweeps that look like the real one."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from motionnet_pl.data.classes import NUSCENES_CATEGORIES
+from motionnet_pl.data.geometry import points_in_box, transform_matrix, transform_points
+from motionnet_pl.data.grid import Grid
+from motionnet_pl.data.synth import generate_dataset
+from motionnet_pl.data.synth.writer import TABLES, split_names
+
+REAL = Path(__file__).resolve().parents[2].parent / "shared/data/nuscenes_samples"
+REAL_SWEEP = (
+    REAL / "samples/LIDAR_TOP/n015-2018-07-24-11-22-45+0800__LIDAR_TOP__1532402927647951.pcd.bin"
+)
+VERSION = "v1.0-trainval"
+HEX32 = re.compile(r"^[0-9a-f]{32}$")
+
+
+def _tables(root: Path) -> dict[str, list[dict]]:
+    return {t: json.loads((root / VERSION / f"{t}.json").read_text()) for t in TABLES}
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synth")
+    summary = generate_dataset(root, 1, seed=0, duration_s=2.0, progress=False)
+    print(
+        f"\nsynth benchmark: 1 scene of 2 s, {summary['sweeps']} sweeps, "
+        f"{summary['annotations']} annotations in {summary['seconds']:.2f} s"
+    )
+    return root, summary, _tables(root)
+
+
+def _load(root: Path, sd: dict) -> np.ndarray:
+    return np.fromfile(root / sd["filename"], dtype=np.float32).reshape(-1, 5)
+
+
+def test_all_tables_exist_and_every_reference_resolves(world):
+    root, summary, t = world
+    by_token = {}
+    for name in TABLES:
+        assert isinstance(t[name], list) and t[name], f"{name}.json is empty"
+        tokens = [r["token"] for r in t[name]]
+        assert len(set(tokens)) == len(tokens), f"duplicate tokens in {name}"
+        by_token[name] = {r["token"]: r for r in t[name]}
+    for name in set(TABLES) - {"visibility"}:
+        assert all(HEX32.match(tok) for tok in by_token[name]), name
+    assert sorted(by_token["visibility"]) == ["1", "2", "3", "4"]
+
+    def ref(table, tok, allow_empty=False):
+        if allow_empty and tok == "":
+            return
+        assert tok in by_token[table], f"{table} token {tok!r} missing"
+
+    for s in t["scene"]:
+        ref("log", s["log_token"])
+        ref("sample", s["first_sample_token"])
+        ref("sample", s["last_sample_token"])
+    for s in t["sample"]:
+        ref("scene", s["scene_token"])
+        ref("sample", s["prev"], True)
+        ref("sample", s["next"], True)
+    for sd in t["sample_data"]:
+        ref("sample", sd["sample_token"])
+        ref("ego_pose", sd["ego_pose_token"])
+        ref("calibrated_sensor", sd["calibrated_sensor_token"])
+        ref("sample_data", sd["prev"], True)
+        ref("sample_data", sd["next"], True)
+        assert sd["fileformat"] == "pcd" and sd["width"] == 0 and sd["height"] == 0
+        # A full sweep: 1,084 firings x 32 rings, every ring listed (no returns included).
+        assert (root / sd["filename"]).stat().st_size == 1084 * 32 * 20
+    for cs in t["calibrated_sensor"]:
+        ref("sensor", cs["sensor_token"])
+        assert cs["camera_intrinsic"] == []
+    assert [(s["channel"], s["modality"]) for s in t["sensor"]] == [("LIDAR_TOP", "lidar")]
+    for a in t["sample_annotation"]:
+        ref("sample", a["sample_token"])
+        ref("instance", a["instance_token"])
+        ref("visibility", a["visibility_token"])
+        for at in a["attribute_tokens"]:
+            ref("attribute", at)
+        ref("sample_annotation", a["prev"], True)
+        ref("sample_annotation", a["next"], True)
+    for i in t["instance"]:
+        ref("category", i["category_token"])
+        ref("sample_annotation", i["first_annotation_token"])
+        ref("sample_annotation", i["last_annotation_token"])
+    assert sorted(c["name"] for c in t["category"]) == sorted(NUSCENES_CATEGORIES)
+    (m,) = t["map"]
+    assert sorted(m["log_tokens"]) == sorted(by_token["log"]) and m["category"] == "semantic_prior"
+    assert (root / m["filename"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((root / "splits.json").read_text()) == {
+        "train": ["synth-0000"],
+        "val": [],
+        "test": [],
+    }
+    assert summary["scenes"] == 1 and summary["sweeps"] == len(t["sample_data"])
+
+
+def test_keyframes_at_2hz_sweeps_at_20hz_and_sweeps_point_to_the_next_keyframe(world):
+    _, _, t = world
+    (scene,) = t["scene"]
+    assert scene["name"] == "synth-0000"
+    # 2 s: keyframes at 0, 0.5, ..., 2.0 s and sweeps 0.05 s apart up to the last keyframe.
+    assert scene["nbr_samples"] == 5 and len(t["sample"]) == 5 and len(t["sample_data"]) == 41
+    samples = sorted(t["sample"], key=lambda s: s["timestamp"])
+    assert np.all(np.diff([s["timestamp"] for s in samples]) == 500_000)
+    assert samples[0]["token"] == scene["first_sample_token"] and samples[0]["prev"] == ""
+    assert samples[-1]["token"] == scene["last_sample_token"] and samples[-1]["next"] == ""
+    for a, b in zip(samples[:-1], samples[1:], strict=True):
+        assert a["next"] == b["token"] and b["prev"] == a["token"]
+    sweeps = sorted(t["sample_data"], key=lambda s: s["timestamp"])
+    assert np.all(np.diff([s["timestamp"] for s in sweeps]) == 50_000)
+    assert sweeps[0]["prev"] == "" and sweeps[-1]["next"] == ""
+    for a, b in zip(sweeps[:-1], sweeps[1:], strict=True):
+        assert a["next"] == b["token"] and b["prev"] == a["token"]
+    stamps = np.array([s["timestamp"] for s in samples])
+    ego = {e["token"]: e for e in t["ego_pose"]}
+    for k, sd in enumerate(sweeps):
+        assert sd["is_key_frame"] == (k % 10 == 0)
+        assert ego[sd["ego_pose_token"]]["timestamp"] == sd["timestamp"]
+        following = samples[int(np.searchsorted(stamps, sd["timestamp"]))]
+        assert sd["sample_token"] == following["token"]
+        folder = "samples" if sd["is_key_frame"] else "sweeps"
+        assert sd["filename"] == (
+            f"{folder}/LIDAR_TOP/synth-0000__LIDAR_TOP__{sd['timestamp']}.pcd.bin"
+        )
+        if sd["is_key_frame"]:
+            assert sd["timestamp"] == following["timestamp"]
+    # The ego moves at 0-15 m/s: at most 0.75 m between sweeps.
+    xy = np.array([ego[sd["ego_pose_token"]]["translation"][:2] for sd in sweeps])
+    assert np.max(np.linalg.norm(np.diff(xy, axis=0), axis=1)) <= 15.0 * 0.05 + 1e-6
+
+
+def test_annotation_chains_classes_and_counts(world):
+    _, _, t = world
+    ann = {a["token"]: a for a in t["sample_annotation"]}
+    sample = {s["token"]: s for s in t["sample"]}
+    names = {c["token"]: c["name"] for c in t["category"]}
+    for inst in t["instance"]:
+        chain = [ann[inst["first_annotation_token"]]]
+        assert chain[0]["prev"] == ""
+        while chain[-1]["next"]:
+            nxt = ann[chain[-1]["next"]]
+            assert nxt["prev"] == chain[-1]["token"] and nxt["instance_token"] == inst["token"]
+            # Consecutive keyframes, and at most 20 m/s x 0.5 s of motion between them.
+            assert sample[chain[-1]["sample_token"]]["next"] == nxt["sample_token"]
+            step = np.subtract(nxt["translation"], chain[-1]["translation"])[:2]
+            assert np.linalg.norm(step) <= 10.0
+            chain.append(nxt)
+        assert chain[-1]["token"] == inst["last_annotation_token"]
+        assert len(chain) == inst["nbr_annotations"]
+        assert names[inst["category_token"]] in NUSCENES_CATEGORIES
+    for a in t["sample_annotation"]:
+        w, length, h = a["size"]
+        assert 0.2 < w < 4 and 0.2 < length < 20 and 0.2 < h < 5
+        assert abs(np.linalg.norm(a["rotation"]) - 1.0) < 1e-9
+        assert a["num_lidar_pts"] >= 0 and a["num_radar_pts"] == 0
+    per_key = np.bincount([list(sample).index(a["sample_token"]) for a in ann.values()])
+    assert len(per_key) == 5 and np.all((per_key >= 20) & (per_key <= 50)), per_key
+    inst_cat = {i["token"]: names[i["category_token"]] for i in t["instance"]}
+    cats = [inst_cat[a["instance_token"]] for a in ann.values()]
+    cars = sum(c == "vehicle.car" for c in cats)
+    assert cars == max(cats.count(c) for c in set(cats))
+    assert sum(c == "vehicle.bicycle" for c in cats) < cars / 5
+
+
+def test_lidar_points_lie_in_the_annotated_boxes(world):
+    root, _, t = world
+    ego = {e["token"]: e for e in t["ego_pose"]}
+    cal = {c["token"]: c for c in t["calibrated_sensor"]}
+    key_sd = {sd["sample_token"]: sd for sd in t["sample_data"] if sd["is_key_frame"]}
+    checked = 0
+    for a in t["sample_annotation"]:
+        if a["num_lidar_pts"] < 10:
+            continue
+        sd = key_sd[a["sample_token"]]
+        c, e = cal[sd["calibrated_sensor_token"]], ego[sd["ego_pose_token"]]
+        m = transform_matrix(e["translation"], e["rotation"]) @ transform_matrix(
+            c["translation"], c["rotation"]
+        )
+        pts = transform_points(m, _load(root, sd).astype(np.float64))
+        box = np.array(a["translation"] + a["size"] + a["rotation"])
+        inside = int(points_in_box(pts, box).sum())
+        # Returns of the object stay in its box (range noise is smaller than the margin); the
+        # ground under a box on a slope may add a few.
+        assert 0.9 * a["num_lidar_pts"] - 3 <= inside <= 1.5 * a["num_lidar_pts"] + 10, (a, inside)
+        checked += 1
+    assert checked >= 20
+
+
+def test_ego_poses_align_static_structure_across_sweeps(world):
+    """Moved through sensor->ego->global and back, a sweep 1 s earlier lands on the same walls."""
+    root, _, t = world
+    ego = {e["token"]: e for e in t["ego_pose"]}
+    cal = {c["token"]: c for c in t["calibrated_sensor"]}
+    sweeps = sorted(t["sample_data"], key=lambda sd: sd["timestamp"])
+
+    def to_global(sd):
+        c, e = cal[sd["calibrated_sensor_token"]], ego[sd["ego_pose_token"]]
+        return transform_matrix(e["translation"], e["rotation"]) @ transform_matrix(
+            c["translation"], c["rotation"]
+        )
+
+    def high_cells(p):  # 0.5 m BEV cells of returns above 0.5 m (walls, trees, poles)
+        m = (p[:, 2] > 0.5) & (np.abs(p[:, 0]) < 40) & (np.abs(p[:, 1]) < 40)
+        return set(map(tuple, np.floor(p[m, :2] / 0.5).astype(int)))
+
+    now, past = sweeps[20], sweeps[0]
+    moved = np.subtract(ego[now["ego_pose_token"]]["translation"],
+                        ego[past["ego_pose_token"]]["translation"])  # fmt: skip
+    assert np.linalg.norm(moved[:2]) > 1.0  # the ego drives in this scene
+    m = np.linalg.inv(to_global(now)) @ to_global(past)
+    cur = high_cells(_load(root, now))
+    comp = high_cells(transform_points(m, _load(root, past)))
+    raw = high_cells(_load(root, past))
+    assert len(cur & comp) / len(cur) > 0.6
+    assert len(cur & comp) > 2 * len(cur & raw)
+
+
+def _sweep_stats(p: np.ndarray) -> dict[str, float]:
+    r = np.hypot(p[:, 0], p[:, 1])
+    idx, mask = Grid().cell_index(p)
+    frac = np.histogram(r, [0, 10, 20, 32, 50, np.inf])[0] / len(p)
+    near = (np.abs(p[:, 0]) < 1) & (np.abs(p[:, 1]) < 1)
+    out = {
+        "points": len(p),
+        "z_p5": np.percentile(p[:, 2], 5),
+        "z_p50": np.percentile(p[:, 2], 50),
+        "z_p95": np.percentile(p[:, 2], 95),
+        "occupied_voxels": len(np.unique(idx[mask], axis=0)),
+        "near_ego_fraction": near.mean(),
+        "intensity_mean": p[:, 3].mean(),
+    }
+    out.update({f"range_{b}": f for b, f in zip(("0_10", "10_20", "20_32", "32_50", "50_inf"),
+                                                frac, strict=True)})  # fmt: skip
+    return out
+
+
+@pytest.mark.skipif(not REAL_SWEEP.exists(), reason="real nuScenes sample sweep not available")
+def test_keyframe_sweeps_resemble_the_real_nuscenes_sweep(world):
+    root, _, t = world
+    real = _sweep_stats(np.fromfile(REAL_SWEEP, dtype=np.float32).reshape(-1, 5))
+    keys = sorted((sd for sd in t["sample_data"] if sd["is_key_frame"]),
+                  key=lambda sd: sd["timestamp"])  # fmt: skip
+    synth = [_sweep_stats(_load(root, sd)) for sd in keys]
+    print("\nstatistic            real   " + "  ".join(f"key{j:<5}" for j in range(len(synth))))
+    for k in real:
+        print(f"{k:<18} {real[k]:8.3f} " + " ".join(f"{s[k]:8.3f}" for s in synth))
+    for s in synth:
+        assert abs(s["points"] / real["points"] - 1) <= 0.3
+        assert abs(s["z_p50"] - real["z_p50"]) <= 0.4
+        assert abs(s["z_p5"] - real["z_p5"]) <= 0.3
+        for b in ("0_10", "10_20", "20_32", "32_50", "50_inf"):
+            assert abs(s[f"range_{b}"] - real[f"range_{b}"]) <= 0.1, b
+        assert abs(s["occupied_voxels"] / real["occupied_voxels"] - 1) <= 0.35
+    p = _load(root, keys[0])
+    assert np.all(p[:, 3] == np.round(p[:, 3])) and p[:, 3].min() >= 0 and p[:, 3].max() <= 255
+    assert np.array_equal(np.bincount(p[:, 4].astype(int), minlength=32), np.full(32, 1084))
+
+
+def test_same_seed_same_bytes_other_seed_other_world(tmp_path):
+    runs = {}
+    for name, seed in (("a", 3), ("b", 3), ("c", 4)):
+        root = tmp_path / name
+        generate_dataset(root, 1, seed=seed, duration_s=0.5, progress=False)
+        sweep = sorted((root / "sweeps/LIDAR_TOP").iterdir())[3]
+        tables = b"".join((root / VERSION / f"{t}.json").read_bytes() for t in TABLES)
+        runs[name] = (sweep.name, sweep.read_bytes(), tables)
+    assert runs["a"] == runs["b"]
+    assert runs["a"][0] == runs["c"][0]  # same timestamps and names ...
+    assert runs["a"][1] != runs["c"][1] and runs["a"][2] != runs["c"][2]  # ... other world
+
+
+def test_split_names_by_fractions():
+    names = [f"s{i}" for i in range(10)]
+    # 7 / 1.5 / 1.5 -> floors 7, 1, 1; the leftover scene goes to val (first of the ties).
+    assert split_names(names, (0.7, 0.15, 0.15)) == {
+        "train": names[:7],
+        "val": names[7:9],
+        "test": names[9:],
+    }
+    # 3 scenes: 2.1 / 0.45 / 0.45 -> 3, 0, 0, then val and test each take one from train.
+    assert {k: len(v) for k, v in split_names(names[:3], (0.7, 0.15, 0.15)).items()} == {
+        "train": 1,
+        "val": 1,
+        "test": 1,
+    }
+    assert split_names(names[:1], (0.7, 0.15, 0.15)) == {"train": ["s0"], "val": [], "test": []}
+    assert split_names(names[:4], (0.5, 0.5, 0.0))["test"] == []
+
+
+@pytest.mark.parametrize(
+    "kwargs, word",
+    [
+        ({"num_scenes": 0}, "num_scenes"),
+        ({"num_scenes": 1, "duration_s": -1.0}, "duration_s"),
+        ({"num_scenes": 1, "splits": (0.5, 0.2, 0.2)}, "splits"),
+        ({"num_scenes": 1, "workers": 0}, "workers"),
+    ],
+)
+def test_bad_arguments_are_refused_by_name(tmp_path, kwargs, word):
+    with pytest.raises(ValueError, match=word):
+        generate_dataset(tmp_path, progress=False, **kwargs)

@@ -1,0 +1,167 @@
+"""The Hydra apps end to end: train -> MLflow run -> eval, experiment files, bad input.
+
+One tiny synthetic world and its cache (experiment=smoke) are built once per session and
+shared; every app run points ``paths.root_dir`` at that session folder.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
+
+from motionnet_pl.train import CONF_DIR, train
+
+EXPERIMENTS = sorted(p.stem for p in (Path(CONF_DIR) / "experiment").glob("*.yaml"))
+BIN = Path(sys.executable).parent
+
+
+def run_app(app: str, home: Path, *overrides: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MOTIONNET_HOME": str(home), "PYTHONUNBUFFERED": "1"}
+    return subprocess.run(
+        [str(BIN / app), *overrides],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
+
+
+@pytest.fixture(scope="session")
+def home(tmp_path_factory) -> Path:
+    """A project home whose smoke dataset, cache, and one trained run exist."""
+    home = tmp_path_factory.mktemp("home")
+    proc = run_app("motionnet-train", home, "experiment=smoke")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    (home / "train_stdout.txt").write_text(proc.stdout)
+    return home
+
+
+def mlflow_runs(home: Path, experiment: str):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{home}/runs/mlflow.db")
+    exp = client.get_experiment_by_name(experiment)
+    assert exp is not None, f"no MLflow experiment {experiment!r}"
+    return client, client.search_runs([exp.experiment_id], order_by=["attributes.start_time ASC"])
+
+
+def test_train_app_records_an_mlflow_run_and_prints_the_table(home):
+    stdout = (home / "train_stdout.txt").read_text()
+    assert "Static Model" in stdout and "MotionNet" in stdout and "MCA" in stdout
+    client, runs = mlflow_runs(home, "motionnet-smoke")
+    run = runs[0]
+    assert run.info.status == "FINISHED"
+    params = run.data.params
+    assert params["model._target_"] == "motionnet_pl.models.motionnet.MotionNet"
+    assert params["data.num_frames"] == "5"
+    assert params["optim.optimizer.lr"] == "0.0016"
+    metrics = run.data.metrics
+    for key in ("train/loss", "train/loss_cls", "val/loss", "test/err_static_mean", "test/oa"):
+        assert key in metrics, f"{key} not logged; have {sorted(metrics)}"
+    history = client.get_metric_history(run.info.run_id, "train/loss")
+    assert len(history) >= 2  # logged per step
+    artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert {"config_resolved.yaml", "eval_table.md", "eval_table.json"} <= artifacts
+    assert any(
+        a.path.endswith(".ckpt") for a in client.list_artifacts(run.info.run_id, "checkpoints")
+    )
+
+
+def test_eval_app_on_our_checkpoint_matches_the_train_test(home):
+    ckpts = sorted((home / "runs" / "train").glob("*/checkpoints/last.ckpt"))
+    assert ckpts, "train wrote no last.ckpt"
+    proc = run_app("motionnet-eval", home, "experiment=smoke", f"ckpt_path={ckpts[0]}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    _, runs = mlflow_runs(home, "motionnet-smoke")
+    evaluated = [r for r in runs if r.data.tags.get("checkpoint_format") == "lightning"]
+    assert evaluated and "test/err_static_mean" in evaluated[-1].data.metrics
+
+
+def test_eval_app_reads_an_official_checkpoint(home, tmp_path):
+    from motionnet_pl.models.official import build_official_architecture, save_official_checkpoint
+
+    path = tmp_path / "official.pth"
+    save_official_checkpoint(build_official_architecture(), path)
+    proc = run_app(
+        "motionnet-eval", home, "experiment=smoke", f"ckpt_path={path}", "baseline_static=false"
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "MotionNet" in proc.stdout
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda p: None, "checkpoint not found"),
+        (lambda p: torch.save({"weights": torch.zeros(2)}, p), "foreign checkpoint"),
+        (
+            lambda p: torch.save({"state_dict": {"net.other.weight": torch.zeros(2)}}, p),
+            "another architecture",
+        ),
+    ],
+    ids=["missing", "foreign", "other-architecture"],
+)
+def test_eval_app_refuses_bad_checkpoints_with_one_clear_line(home, tmp_path, make, message):
+    path = tmp_path / "bad.ckpt"
+    make(path)
+    proc = run_app("motionnet-eval", home, "experiment=smoke", f"ckpt_path={path}")
+    assert proc.returncode != 0
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_unknown_config_key_is_refused_with_its_name(home):
+    proc = run_app("motionnet-train", home, "experiment=smoke", "trainer.max_epoch=3")
+    assert proc.returncode != 0
+    assert "max_epoch" in proc.stderr
+
+
+def test_a_data_root_without_dataset_or_cache_is_refused(home, tmp_path):
+    proc = run_app(
+        "motionnet-train",
+        home,
+        "data=nuscenes",
+        "trainer=cpu",
+        f"data.root={tmp_path / 'nowhere'}",
+        f"data.cache_dir={tmp_path / 'nocache'}",
+    )
+    assert proc.returncode != 0
+    assert "nowhere" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_every_experiment_composes_and_runs_one_batch(home, experiment, tmp_path):
+    """Each experiment file, on the shared smoke data, runs one train/val/test batch."""
+    smoke_data = [
+        f"data.root={home}/data_cache/synthetic/world_s0_n3",
+        "data.synthetic.num_scenes=3",
+        "data.synthetic.duration_s=3.5",
+        "data.grid.x_range=[-8.0,8.0]",
+        "data.grid.y_range=[-8.0,8.0]",
+        "metrics.border=2",
+    ]
+    overrides = [
+        f"experiment={experiment}",
+        *smoke_data,
+        "trainer.fast_dev_run=1",
+        "trainer.enable_progress_bar=false",
+        "~logger",
+        f"paths.root_dir={home}",
+        f"paths.output_dir={tmp_path}",
+        "callbacks.model_checkpoint.dirpath=null",
+    ]
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("train", overrides=overrides, return_hydra_config=True)
+        HydraConfig.instance().set_config(cfg)
+        results = train(cfg)
+    assert "table" in results
