@@ -8,6 +8,7 @@ data:
   synthetic:
     num_scenes: 8
     duration_s: 20.0
+    workers: 2
   grid:
     x_range: [-16.0, 16.0]
     y_range: [-16.0, 16.0]

@@ -108,7 +108,9 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 
     results: dict[str, Any] = {}
     if cfg.get("train", True):
-        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        trainer.fit(
+            module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True
+        )
         results.update({k: float(v) for k, v in trainer.callback_metrics.items()})
     best = getattr(trainer.checkpoint_callback, "best_model_path", "") or None
     if best and logger is not None:

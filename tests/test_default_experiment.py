@@ -1,0 +1,23 @@
+"""The embedded default (`make train`) learns motion: MotionNet beats the Static Model.
+
+About 10 minutes on a 2-core CPU, so marked slow (`make test-slow`).
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.test_apps import run_app
+
+
+@pytest.mark.slow
+def test_default_experiment_beats_the_static_model_on_held_out_scenes(tmp_path):
+    proc = run_app("motionnet-train", tmp_path, "experiment=default")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    tables = sorted((tmp_path / "runs" / "train").glob("*/eval_table.json"))
+    rows = json.loads(tables[-1].read_text())
+    ours, static = rows["MotionNet"], rows["Static Model"]
+    assert ours["err_slow_mean"] < static["err_slow_mean"]
+    assert ours["err_fast_mean"] < static["err_fast_mean"]
