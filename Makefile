@@ -11,6 +11,7 @@ install:
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --upgrade pip
 	$(BIN)/python -m pip install $(PIP_FLAGS) -e ".[dev]"
+	$(BIN)/python -m pip install --no-deps --config-settings editable_mode=compat -e plugins
 
 test:
 	$(BIN)/python -m pytest -m "not slow" -q
@@ -28,6 +29,10 @@ format:
 
 bench:
 	$(BIN)/python scripts/bench.py --out BENCHMARKS.md
+
+.PHONY: bench-perf
+bench-perf:
+	$(BIN)/python scripts/bench_perf.py --out BENCHMARKS_perf.md
 
 train:
 	$(BIN)/motionnet-train experiment=default

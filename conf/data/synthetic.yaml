@@ -14,7 +14,16 @@ grid:
   voxel_size: [0.25, 0.25, 0.4]
 num_frames: 5
 frame_spacing: 4
-ego_compensation: true
+ego_compensation: true   # false = sync none (older flag)
+# Sweep synchronisation (paper Table 3): gt (recorded ego poses), none, icp (small_gicp).
+sync: gt
+# Input (paper Table 4): bev occupancy, or voxel / pillar points for the point encoders (use
+# model/backbone=voxel_stpn / pillar_stpn); input voxel = grid.voxel_size x input_voxel_scale
+# (model/backbone=bev_scaled_stpn maps it onto the unchanged target grid).
+representation: bev
+input_voxel_scale: [1.0, 1.0, 1.0]
+max_points: 0            # points kept per frame for voxel / pillar (0 = all)
+cache_variant: auto      # non-default sync / input settings: cache_dir + _<variant>
 workers: 2
 batch_size: 8
 eval_batch_size: 1
@@ -23,3 +32,4 @@ pin_memory: false
 persistent_workers: false
 pairs: false
 limit_clips: null
+on_bad_clip: raise      # a clip file failing validation at load time: raise | skip (counted)

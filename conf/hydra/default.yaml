@@ -5,3 +5,8 @@ sweep:
   subdir: ${hydra.job.num}
 job:
   chdir: false
+callbacks:
+  # A multirun is one MLflow parent run; each job's run is its child; a report at the end.
+  mlflow_sweep:
+    _target_: motionnet_pl.callbacks.MLflowSweepCallback
+    report: true

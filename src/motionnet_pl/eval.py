@@ -19,8 +19,9 @@ register_resolvers()
 
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Load the checkpoint, test, print and log the table."""
+    from motionnet_pl.callbacks import BEVFigureLogger
     from motionnet_pl.checkpoints import load_weights
-    from motionnet_pl.utils.tracking import log_config
+    from motionnet_pl.utils.tracking import log_config, log_run_metadata
 
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
@@ -29,11 +30,14 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     fmt = load_weights(module, cfg.ckpt_path, cfg.get("checkpoint_format", "auto"))
     datamodule = instantiate(cfg.data)
     logger = build_logger(cfg)
-    trainer = instantiate(cfg.trainer, logger=logger or False, callbacks=[])
+    figures = BEVFigureLogger(str(out_dir / "figures"), num_val=0, num_test=cfg.get("figures", 4))
+    trainer = instantiate(cfg.trainer, logger=logger or False, callbacks=[figures])
     if logger is not None:
         log_config(logger, cfg, out_dir)
         logger.experiment.set_tag(logger.run_id, "checkpoint_format", fmt)
     trainer.test(module, datamodule=datamodule)
+    if logger is not None:
+        log_run_metadata(logger, datamodule, out_dir)
     ours = dict(module.test_results)
     rows = {}
     if cfg.get("baseline_static", True):

@@ -33,6 +33,11 @@ class MotionNetModule(L.LightningModule):
         postprocess: jitter-suppression settings (``use_class``, ``use_state``, ``min_norm``).
         metrics: ``MotionNetMetrics`` keyword arguments (``border``, ...).
         speed_warmup: test batches of size 1 skipped before timing inference.
+        mgda: an MGDA hook (``motionnet_pl.optim.MGDA``) or None. With it, the terms are
+            grouped into tasks by their ``task`` attribute (default: their name) and the tasks
+            balanced by the hook on the gradients w.r.t. the shared features, so ``net`` must
+            expose ``backbone`` and ``heads``; the per-task scales are logged every step as
+            ``train/mgda_scale_<task>``.
     """
 
     def __init__(
@@ -44,6 +49,7 @@ class MotionNetModule(L.LightningModule):
         postprocess: Mapping[str, Any] | None = None,
         metrics: Mapping[str, Any] | None = None,
         speed_warmup: int = 2,
+        mgda: Any | None = None,
     ) -> None:
         super().__init__()
         self.net = net
@@ -55,6 +61,14 @@ class MotionNetModule(L.LightningModule):
         if len(set(names)) != len(names):
             raise ValueError(f"loss: term names must be unique, got {names}")
         self.loss_terms = terms
+        self.mgda = mgda
+        if mgda is not None:
+            if not (hasattr(net, "backbone") and hasattr(net, "heads")):
+                raise ValueError(
+                    f"optim.mgda needs a network with shared features (`backbone` and `heads`, "
+                    f"as MotionNet); {type(net).__name__} has none: use optim=adam"
+                )
+            mgda.check_tasks(list(dict.fromkeys(self._task_of(t) for t in terms)))
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
         self.postprocess_cfg = dict(postprocess or {})
@@ -86,7 +100,39 @@ class MotionNetModule(L.LightningModule):
         total = sum(t.weight * values[t.name] for t in terms)
         return total, values
 
+    @staticmethod
+    def _task_of(term: Any) -> str:
+        return getattr(term, "task", None) or term.name
+
+    def _mgda_step(self, batch: dict[str, Any]) -> torch.Tensor:
+        """One training loss under MGDA: shared features, per-task scales, the scaled sum."""
+        feats = [self.net.backbone(batch["bev"])]
+        outputs = self.net.heads(feats[0])
+        if self.needs_pair:
+            if "pair" not in batch:
+                raise ValueError(
+                    "a loss term needs train pairs but the batch has none: set data.pairs=true"
+                )
+            feats.append(self.net.backbone(batch["pair"]["bev"]))
+            batch["pair"]["outputs"] = self.net.heads(feats[1])
+        values = {t.name: t(outputs, batch) for t in self.loss_terms}
+        tasks: dict[str, torch.Tensor] = {}
+        for t in self.loss_terms:
+            task = self._task_of(t)
+            weighted = t.weight * values[t.name]
+            tasks[task] = tasks[task] + weighted if task in tasks else weighted
+        total, scales = self.mgda.combine(tasks, feats)
+        bs = batch["bev"].shape[0]
+        for name, value in values.items():
+            self.log(f"train/loss_{name}", value, batch_size=bs)
+        for task, scale in scales.items():
+            self.log(f"train/mgda_scale_{task}", scale, batch_size=bs)
+        self.log("train/loss", total, prog_bar=True, batch_size=bs)
+        return total
+
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
+        if self.mgda is not None:
+            return self._mgda_step(batch)
         outputs = self(batch["bev"])
         if self.needs_pair:
             if "pair" not in batch:
@@ -113,9 +159,11 @@ class MotionNetModule(L.LightningModule):
     ) -> None:
         bs = batch["bev"].shape[0]
         total, values = self.compute_losses(outputs, batch, single_clip=True)
+        # Epoch means over all processes under DDP (reduced once, at the epoch end): every
+        # rank then monitors the same val/loss for checkpoints.
         for name, value in values.items():
-            self.log(f"{stage}/loss_{name}", value, batch_size=bs)
-        self.log(f"{stage}/loss", total, batch_size=bs)
+            self.log(f"{stage}/loss_{name}", value, batch_size=bs, sync_dist=True)
+        self.log(f"{stage}/loss", total, batch_size=bs, sync_dist=True)
         metric.update(
             self.predict_abs_disp(outputs),
             outputs.cls,
@@ -151,14 +199,19 @@ class MotionNetModule(L.LightningModule):
         if self._test_times:
             seconds = torch.tensor(self._test_times).median().item()
             self.test_results["s_per_clip"] = seconds
+            # Per process, not synced: under DDP ranks may time different numbers of clips.
             self.log("test/seconds_per_clip", seconds)
 
     def _log_metrics(self, metric: MotionNetMetrics, stage: str) -> dict[str, float]:
-        """Log the finite results (MLflow takes no NaN); return them all."""
+        """Log the finite results (MLflow takes no NaN); return them all.
+
+        ``compute()`` already gathers the states of every DDP process, so all ranks log the
+        same values and take the same branches (``sync_dist`` then only averages equal values).
+        """
         results = {k: float(v) for k, v in metric.compute().items()}
         for key, value in results.items():
             if math.isfinite(value):
-                self.log(f"{stage}/{key}", value)
+                self.log(f"{stage}/{key}", value, sync_dist=True)
         metric.reset()
         return results
 

@@ -25,11 +25,15 @@ CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 def build_module(cfg: DictConfig):
     """The network and the LightningModule from the model, loss and optim groups."""
     from motionnet_pl.module import MotionNetModule
+    from motionnet_pl.schema import validate_config
+
+    validate_config(cfg)  # motionnet-eval's first build: refuse a bad config before any work
 
     net = instantiate(cfg.model)
     losses = instantiate(cfg.loss.terms)
     optimizer = instantiate(cfg.optim.optimizer)
     scheduler = instantiate(cfg.optim.scheduler) if cfg.optim.get("scheduler") else None
+    mgda = instantiate(cfg.optim.mgda) if cfg.optim.get("mgda") else None
     return MotionNetModule(
         net=net,
         losses=losses,
@@ -37,17 +41,28 @@ def build_module(cfg: DictConfig):
         scheduler=scheduler,
         postprocess=OmegaConf.to_container(cfg.postprocess, resolve=True),
         metrics=OmegaConf.to_container(cfg.metrics, resolve=True),
+        mgda=mgda,
     )
 
 
-def build_logger(cfg: DictConfig):
-    """The MLflow logger, after checking that its store can be reached."""
-    from motionnet_pl.utils.tracking import check_tracking_uri
+def build_logger(cfg: DictConfig, run_id: str | None = None):
+    """The MLflow logger, after checking that its store can be reached; ``run_id`` continues
+    that run (a resumed job). SQLite stores get a busy timeout and are created once under a
+    file lock, so the jobs of a multirun can share one."""
+    from motionnet_pl.fault import prepare_tracking_store
+    from motionnet_pl.utils.tracking import check_tracking_uri, job_tags
 
     if not cfg.get("logger") or "_target_" not in cfg.logger:
         return None  # no logger group (an experiment may still set a field of it)
     check_tracking_uri(cfg.logger.tracking_uri)
-    return instantiate(cfg.logger)
+    uri = prepare_tracking_store(
+        cfg.logger.tracking_uri,
+        cfg.logger.get("experiment_name"),
+        cfg.logger.get("artifact_location"),
+    )
+    # Tags: experiment, table, row, git commit, overrides, and the sweep's parent run.
+    tags = {**(cfg.logger.get("tags") or {}), **job_tags(cfg)}
+    return instantiate(cfg.logger, tags=tags, tracking_uri=uri, run_id=run_id)
 
 
 def build_callbacks(cfg: DictConfig, has_logger: bool = True) -> list[Any]:
@@ -59,10 +74,15 @@ def build_callbacks(cfg: DictConfig, has_logger: bool = True) -> list[Any]:
 
 
 def evaluate_static(datamodule, metrics_cfg: DictConfig) -> dict[str, float]:
-    """The Static Model row: zero motion everywhere, on the test split (no classification)."""
+    """The Static Model row: zero motion everywhere, on the test split (no classification).
+
+    One process reads the whole split, so the metric must not gather across DDP processes.
+    """
     from motionnet_pl.metrics import MotionNetMetrics
 
-    metric = MotionNetMetrics(**OmegaConf.to_container(metrics_cfg, resolve=True))
+    metric = MotionNetMetrics(
+        **OmegaConf.to_container(metrics_cfg, resolve=True), sync_on_compute=False
+    )
     for batch in datamodule.test_dataloader():
         disp = batch["disp"]
         metric.update(
@@ -91,8 +111,35 @@ def report(cfg: DictConfig, logger, rows: dict[str, dict[str, float]], out_dir: 
 
 
 def train(cfg: DictConfig) -> dict[str, Any]:
-    """Instantiate data, module, callbacks, logger and trainer; fit; test; report."""
-    from motionnet_pl.utils.tracking import log_artifact, log_config
+    """Validate the config, resolve a resume, open the MLflow run; then ``fit_and_test``.
+
+    An error on the way marks the MLflow run FAILED with the error (then propagates).
+    """
+    from motionnet_pl.fault import record_failure, resolve_resume
+
+    ckpt_path, run_id = resolve_resume(cfg)
+    logger = build_logger(cfg, run_id=run_id)
+    try:
+        from motionnet_pl.schema import validate_config
+
+        validate_config(cfg)
+        return fit_and_test(cfg, logger, ckpt_path, resumed=run_id is not None)
+    except Exception as err:
+        record_failure(logger, err)
+        raise
+
+
+def fit_and_test(
+    cfg: DictConfig, logger: Any, ckpt_path: str | None = None, resumed: bool = False
+) -> dict[str, Any]:
+    """Instantiate data, module, callbacks and trainer; fit (from ``ckpt_path``); test; report."""
+    from motionnet_pl.fault import ResumedRunLogger, checkpoint_dirs, write_run_id
+    from motionnet_pl.utils.tracking import (
+        log_artifact,
+        log_config,
+        log_mlflow_model,
+        log_run_metadata,
+    )
 
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
@@ -100,21 +147,26 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 
     datamodule = instantiate(cfg.data)
     module = build_module(cfg)
-    logger = build_logger(cfg)
+    if module.needs_pair:
+        datamodule.pairs = True  # the temporal consistency terms train on pairs
     callbacks = build_callbacks(cfg, has_logger=logger is not None)
     trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=logger or False)
-    if logger is not None:
-        log_config(logger, cfg, out_dir)
+    # Under DDP every rank runs this function; files, artifacts and the table are rank 0's.
+    if logger is not None and trainer.is_global_zero:
+        log_config(ResumedRunLogger(logger) if resumed else logger, cfg, out_dir)
+        write_run_id(checkpoint_dirs(callbacks), logger.run_id)  # for a later ckpt_path=last
 
     results: dict[str, Any] = {}
     if cfg.get("train", True):
         trainer.fit(
-            module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True
+            module, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=True
         )
         results.update({k: float(v) for k, v in trainer.callback_metrics.items()})
     best = getattr(trainer.checkpoint_callback, "best_model_path", "") or None
-    if best and logger is not None:
+    if best and logger is not None and trainer.is_global_zero:
         log_artifact(logger, best, "checkpoints")
+    if logger is not None:
+        log_run_metadata(logger, datamodule, out_dir)
 
     if cfg.get("test", True):
         ckpt = best if (best and cfg.get("train", True)) else None
@@ -124,11 +176,16 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         trainer.test(module, datamodule=datamodule)
         ours = dict(module.test_results)
         results.update({f"test/{k}": v for k, v in ours.items()})
+        if not trainer.is_global_zero:
+            return results
         rows = {}
         if cfg.get("baseline_static", True):
             rows["Static Model"] = evaluate_static(datamodule, cfg.metrics)
         rows[cfg.get("method_name", "MotionNet")] = ours
         results["table"] = report(cfg, logger, rows, out_dir)
+    if logger is not None and cfg.get("log_mlflow_model", True):
+        shape = (datamodule.num_frames, datamodule.grid.Z, datamodule.grid.H, datamodule.grid.W)
+        log_mlflow_model(logger, module.net, shape, out_dir)
     return results
 
 

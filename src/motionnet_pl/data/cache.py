@@ -13,14 +13,23 @@ A clip file holds the keys of ARCHITECTURE.md "Clips and the cache":
     timestamp         int64   []          microseconds
     shape             int64   [4]         T, Z, H, W
 
+and, where the clip's settings need them (``OPTIONAL_SCHEMA``):
+
+    input_shape       int64   [4]         T, Z, H, W of the input grid (then ``occ`` indexes it)
+    points_xyz        uint16  [P, 3]      in-crop points of all frames, oldest first, quantised
+    points_intensity  float16 [P]
+    points_count      int32   [T]         points per frame
+
 Also the JSON helpers of the cache directory (manifest, config) and the config fingerprint.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import re
 import tempfile
 import zipfile
 from pathlib import Path
@@ -46,16 +55,57 @@ CLIP_SCHEMA: dict[str, tuple[np.dtype, tuple]] = {
     "timestamp": (np.dtype(np.int64), ()),
     "shape": (np.dtype(np.int64), (4,)),
 }
+# Written only by the settings that need them (representation.py): another input grid, points.
+OPTIONAL_SCHEMA: dict[str, tuple[np.dtype, tuple]] = {
+    "input_shape": (np.dtype(np.int64), (4,)),
+    "points_xyz": (np.dtype(np.uint16), ("P", 3)),
+    "points_intensity": (np.dtype(np.float16), ("P",)),
+    "points_count": (np.dtype(np.int32), ("T",)),
+}
+POINT_KEYS = ("points_xyz", "points_intensity", "points_count")
 
 
 class CacheError(ValueError):
     """A cache file or directory that is missing, corrupt or does not match its config."""
 
 
-def clip_path(cache_dir: str | Path, split: str, clip_id: str) -> Path:
-    """``<cache>/<split>/<scene name>/<clip id>.npz``; the clip id is ``<scene>_<index:04d>``."""
+def is_uri(path: str | Path) -> bool:
+    """True for an fsspec URL (``file:///...``, ``memory://...``, ``s3://...``); a ``Path`` or
+    a plain path string is local."""
+    return isinstance(path, str) and re.match(r"^[A-Za-z][A-Za-z0-9+.-]*://", path) is not None
+
+
+def join(base: str | Path, *parts: str) -> str | Path:
+    """``base / parts``: a ``Path`` for a local base, a ``/``-joined URL for a URI."""
+    if is_uri(base):
+        return "/".join([str(base).rstrip("/"), *parts])
+    return Path(base).joinpath(*parts)
+
+
+def _is_file(path: str | Path) -> bool:
+    if not is_uri(path):
+        return Path(path).is_file()
+    import fsspec
+
+    fs, inner = fsspec.core.url_to_fs(path)
+    return fs.isfile(inner)
+
+
+def _open(path: str | Path, mode: str = "rb"):
+    """A local file, or the file an fsspec URI names (reading only: the cache is written on a
+    local disk and copied to object storage as it is)."""
+    if not is_uri(path):
+        return open(path, mode)  # noqa: SIM115 (the caller closes it)
+    import fsspec
+
+    return fsspec.open(path, mode).open()
+
+
+def clip_path(cache_dir: str | Path, split: str, clip_id: str) -> str | Path:
+    """``<cache>/<split>/<scene name>/<clip id>.npz``; the clip id is ``<scene>_<index:04d>``.
+    A ``Path`` for a local cache, a URL for a cache given as an fsspec URI."""
     scene = clip_id.rsplit("_", 1)[0]
-    return Path(cache_dir) / split / scene / f"{clip_id}.npz"
+    return join(cache_dir, split, scene, f"{clip_id}.npz")
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -72,19 +122,46 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+class CacheWriteError(CacheError):
+    """The storage refused a write (disk full, quota, read-only, permission): not a bad clip,
+    so preprocessing stops instead of skipping; finished files stay and a rerun resumes."""
+
+
+# errno -> what the user should do about it.
+_STORAGE_ERRNOS = {
+    errno.ENOSPC: "no space left on the device: free space or write elsewhere",
+    errno.EDQUOT: "disk quota exceeded: free space or write elsewhere",
+    errno.EROFS: "read-only file system: write elsewhere",
+    errno.EACCES: "permission denied: fix the folder's permissions or write elsewhere",
+    errno.EPERM: "operation not permitted: fix the folder's permissions or write elsewhere",
+}
+
+
 def _atomic_write(path: Path, write) -> None:
-    """Call ``write(file)`` on a temp file next to ``path``, fsync, then ``os.replace`` it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=TEMP_PREFIX + path.name + ".", dir=path.parent)
+    """Call ``write(file)`` on a temp file next to ``path``, fsync, then ``os.replace`` it.
+
+    A storage error (``_STORAGE_ERRNOS``) becomes ``CacheWriteError`` naming ``path``; the
+    temp file is removed and ``path`` keeps its previous content.
+    """
     try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=TEMP_PREFIX + path.name + ".", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                write(f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError as e:
+        if e.errno not in _STORAGE_ERRNOS:
+            raise
+        raise CacheWriteError(
+            f"{path}: cannot write ({_STORAGE_ERRNOS[e.errno]}; {e.strerror or e}); "
+            "files already written are kept and a rerun resumes"
+        ) from e
     _fsync_dir(path.parent)
 
 
@@ -100,12 +177,19 @@ def write_clip(path: str | Path, clip: dict[str, np.ndarray]) -> None:
         if value.dtype != dtype:
             raise CacheError(f"{path}: field {key!r} has dtype {value.dtype}, expected {dtype}")
         arrays[key] = value
+    for key, (dtype, _) in OPTIONAL_SCHEMA.items():
+        if key in clip:
+            value = np.asarray(clip[key])
+            if value.dtype != dtype:
+                raise CacheError(f"{path}: field {key!r} has dtype {value.dtype}, expected {dtype}")
+            arrays[key] = value
     _atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def _check_shapes(path: Path, arrays: dict[str, np.ndarray], future_steps: int | None) -> None:
     sizes: dict[str, int] = {} if future_steps is None else {"F": int(future_steps)}
-    for key, (dtype, spec) in CLIP_SCHEMA.items():
+    optional = {k: v for k, v in OPTIONAL_SCHEMA.items() if k in arrays}
+    for key, (dtype, spec) in {**CLIP_SCHEMA, **optional}.items():
         a = arrays[key]
         if a.dtype != dtype:
             raise CacheError(f"{path}: field {key!r} has dtype {a.dtype}, expected {dtype}")
@@ -131,10 +215,25 @@ def _check_ranges(path: Path, arrays: dict[str, np.ndarray], shape: tuple[int, .
         raise CacheError(f"{path}: field 'shape' is {stored}, expected {tuple(shape)} (T, Z, H, W)")
     t, z, h, w = stored
     occ, cells = arrays["occ"], arrays["cells"]
-    if occ.size and int(occ.max()) >= t * z * h * w:
+    n_in = t * z * h * w
+    if "input_shape" in arrays:
+        n_in = int(np.prod(arrays["input_shape"]))
+        if int(arrays["input_shape"][0]) != t or min(arrays["input_shape"]) <= 0:
+            raise CacheError(
+                f"{path}: field 'input_shape' is {arrays['input_shape'].tolist()}, expected 4 "
+                f"positive sizes T={t}, Z, H, W"
+            )
+    if occ.size and int(occ.max()) >= n_in:
         raise CacheError(
-            f"{path}: field 'occ' has index {int(occ.max())}, expected < T*Z*H*W = {t * z * h * w}"
+            f"{path}: field 'occ' has index {int(occ.max())}, expected < T*Z*H*W = {n_in}"
         )
+    if "points_count" in arrays:
+        counts = arrays["points_count"]
+        if len(counts) != t or counts.min() < 0 or int(counts.sum()) != len(arrays["points_xyz"]):
+            raise CacheError(
+                f"{path}: field 'points_count' is {counts.tolist()}, expected T={t} counts >= 0 "
+                f"summing to the {len(arrays['points_xyz'])} rows of 'points_xyz'"
+            )
     if cells.size and (int(cells.min()) < 0 or int(cells.max()) >= h * w):
         raise CacheError(
             f"{path}: field 'cells' has indices in [{int(cells.min())}, {int(cells.max())}], "
@@ -154,15 +253,21 @@ def _check_ranges(path: Path, arrays: dict[str, np.ndarray], shape: tuple[int, .
 
 
 def read_clip(
-    path: str | Path, shape: tuple[int, ...] | None = None, future_steps: int | None = None
+    path: str | Path,
+    shape: tuple[int, ...] | None = None,
+    future_steps: int | None = None,
+    input_shape: tuple[int, ...] | None = None,
+    require: tuple[str, ...] = (),
 ) -> dict[str, np.ndarray]:
     """Read and validate one clip file; ``shape`` (T, Z, H, W) and ``future_steps`` from the
-    manifest, when given, must match. Raises ``CacheError`` naming the file (and the field)."""
-    path = Path(path)
-    if not path.is_file():
+    manifest, when given, must match, and so must ``input_shape`` (the input grid's T, Z, H, W);
+    the ``OPTIONAL_SCHEMA`` keys in ``require`` must be present. Raises ``CacheError`` naming
+    the file (and the field)."""
+    path = path if is_uri(path) else Path(path)
+    if not _is_file(path):
         raise CacheError(f"{path}: cache file is missing")
     try:
-        with np.load(path, allow_pickle=False) as npz:
+        with _open(path) as f, np.load(f, allow_pickle=False) as npz:
             # Reading every member here surfaces truncation and CRC errors now, not later.
             arrays = {key: npz[key] for key in npz.files}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
@@ -170,17 +275,33 @@ def read_clip(
     missing = sorted(set(CLIP_SCHEMA) - set(arrays))
     if missing:
         raise CacheError(f"{path}: fields {missing} are missing, expected {sorted(CLIP_SCHEMA)}")
+    absent = sorted(set(require) - set(arrays))
+    if absent:
+        raise CacheError(f"{path}: fields {absent} are missing (the cache's settings need them)")
+    if "points_xyz" in arrays and "points_count" not in arrays:
+        raise CacheError(f"{path}: field 'points_count' is missing (it has 'points_xyz')")
     _check_shapes(path, arrays, future_steps)
     _check_ranges(path, arrays, shape)
-    return {key: arrays[key] for key in CLIP_SCHEMA}
+    if input_shape is not None:
+        have = tuple(int(v) for v in arrays.get("input_shape", arrays["shape"]))
+        if have != tuple(int(v) for v in input_shape):
+            raise CacheError(
+                f"{path}: field 'input_shape' is {have}, expected {tuple(input_shape)} (T, Z, H, W)"
+            )
+    keys = list(CLIP_SCHEMA) + [k for k in OPTIONAL_SCHEMA if k in arrays]
+    return {key: arrays[key] for key in keys}
 
 
 def is_valid_clip(
-    path: str | Path, shape: tuple[int, ...] | None = None, future_steps: int | None = None
+    path: str | Path,
+    shape: tuple[int, ...] | None = None,
+    future_steps: int | None = None,
+    input_shape: tuple[int, ...] | None = None,
+    require: tuple[str, ...] = (),
 ) -> bool:
     """True when ``path`` exists and reads back valid (the resumability check)."""
     try:
-        read_clip(path, shape, future_steps)
+        read_clip(path, shape, future_steps, input_shape, require)
     except CacheError:
         return False
     return True
@@ -213,10 +334,12 @@ def write_json(path: str | Path, obj) -> None:
 
 
 def read_json(path: str | Path):
-    """Parse a JSON file; ``CacheError`` naming the file when it is missing or malformed."""
-    path = Path(path)
+    """Parse a JSON file (a path or an fsspec URI); ``CacheError`` naming the file when it is
+    missing or malformed."""
+    path = path if is_uri(path) else Path(path)
     try:
-        return json.loads(path.read_text())
+        with _open(path, "rb") as f:
+            return json.loads(f.read().decode())
     except FileNotFoundError as e:
         raise CacheError(f"{path}: file is missing") from e
     except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
@@ -227,11 +350,15 @@ def write_manifest(cache_dir: str | Path, manifest: dict) -> None:
     write_json(Path(cache_dir) / MANIFEST_NAME, manifest)
 
 
-def read_manifest(cache_dir: str | Path) -> dict:
-    manifest = read_json(Path(cache_dir) / MANIFEST_NAME)
+def read_manifest(cache_dir: str | Path, verify: bool = False) -> dict:
+    """The manifest of a cache (a folder or an fsspec URI); ``verify`` checks its fingerprint."""
+    path = join(cache_dir, MANIFEST_NAME)
+    manifest = read_json(path)
     for key in ("config", "fingerprint", "splits"):
         if key not in manifest:
-            raise CacheError(f"{Path(cache_dir) / MANIFEST_NAME}: field {key!r} is missing")
+            raise CacheError(f"{path}: field {key!r} is missing")
+    if verify and fingerprint(manifest["config"]) != manifest["fingerprint"]:
+        raise CacheError(f"{path}: fingerprint does not match its config")
     return manifest
 
 

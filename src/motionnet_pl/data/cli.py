@@ -28,7 +28,32 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--frames", type=int, default=5, help="input frames")
     c.add_argument("--spacing", type=int, default=4, help="sweeps between input frames")
     c.add_argument("--future", type=int, default=20, help="future steps (sweeps)")
-    c.add_argument("--no-ego-compensation", action="store_true")
+    c.add_argument(
+        "--no-ego-compensation", action="store_true", help="same as --sync none (older flag)"
+    )
+    c.add_argument(
+        "--sync",
+        choices=("gt", "none", "icp"),
+        default=None,
+        help="sweep synchronisation: ground-truth poses (default), none, or ICP (small_gicp)",
+    )
+    c.add_argument(
+        "--representation",
+        choices=("bev", "voxel", "pillar"),
+        default="bev",
+        help="input: BEV occupancy (default), or points for the voxel / pillar encoders",
+    )
+    c.add_argument(
+        "--input-voxel-scale",
+        type=float,
+        nargs=3,
+        default=(1.0, 1.0, 1.0),
+        metavar=("SX", "SY", "SZ"),
+        help="input voxel = --voxel x these factors (the target grid stays --voxel)",
+    )
+    c.add_argument(
+        "--max-points", type=int, default=0, help="points kept per frame (voxel/pillar; 0 = all)"
+    )
     c.add_argument("--grid-crop", type=float, default=32.0, help="half width of the x/y crop, m")
     c.add_argument(
         "--voxel", type=float, nargs=3, default=(0.25, 0.25, 0.4), metavar=("X", "Y", "Z")
@@ -66,6 +91,10 @@ def _preprocess(args) -> None:
         frame_spacing=args.spacing,
         future_steps=args.future,
         ego_compensation=not args.no_ego_compensation,
+        sync=args.sync,
+        representation=args.representation,
+        input_voxel_scale=tuple(args.input_voxel_scale),
+        max_points=args.max_points,
         workers=args.workers,
         progress=not args.no_progress,
         on_error=args.on_error,

@@ -10,11 +10,25 @@ from torch.utils.data import DataLoader
 
 from motionnet_pl.data.dataset import ClipDataset, collate
 from motionnet_pl.data.grid import Grid
-from motionnet_pl.data.preprocess import load_cache, preprocess
+from motionnet_pl.data.preprocess import ClipSettings, load_cache, preprocess
+from motionnet_pl.fault import ResumableDataLoader
 
 
 def _has_dataset(root: Path) -> bool:
     return root.is_dir() and any(p.is_dir() and p.name.startswith("v1.0-") for p in root.iterdir())
+
+
+def cache_variant_name(settings: ClipSettings) -> str:
+    """``sync-none``, ``sync-icp``, ``points``, ``in0.5-0.5-1`` ... joined by ``_`` for the
+    non-default input settings; "" for the defaults."""
+    parts = []
+    if settings.sync != "gt":
+        parts.append(f"sync-{settings.sync}")
+    if settings.points:
+        parts.append("points" + (f"{settings.max_points}" if settings.max_points else ""))
+    if settings.input_voxel_scale != (1.0, 1.0, 1.0):
+        parts.append("in" + "-".join(f"{v:g}" for v in settings.input_voxel_scale))
+    return "_".join(parts)
 
 
 class MotionNetDataModule(L.LightningDataModule):
@@ -25,7 +39,11 @@ class MotionNetDataModule(L.LightningDataModule):
     root holding no dataset is generated first. ``prepare_data`` builds the cache (resumable,
     cheap once built; ``splits`` as in ``preprocess``); without ``root`` the cache must already
     exist. ``pairs`` makes train items train pairs (for the temporal consistency losses);
-    ``limit_clips`` caps each split.
+    ``limit_clips`` caps each split. ``sync`` (gt, none, icp; None: from ``ego_compensation``),
+    ``representation`` (bev, voxel, pillar), ``input_voxel_scale`` and ``max_points``: see
+    ``preprocess.ClipSettings``. ``cache_variant="auto"`` appends ``_<variant>`` to
+    ``cache_dir`` for non-default such settings (``cache_variant_name``), so that each gets its
+    own cache and the default keeps its folder; any other string is appended as given, "" none.
     """
 
     def __init__(
@@ -41,6 +59,7 @@ class MotionNetDataModule(L.LightningDataModule):
         workers: int = 1,
         splits: dict | None = None,
         on_error: str = "skip",
+        on_bad_clip: str = "raise",
         batch_size: int = 8,
         eval_batch_size: int = 1,
         num_workers: int = 0,
@@ -49,6 +68,11 @@ class MotionNetDataModule(L.LightningDataModule):
         pairs: bool = False,
         limit_clips: int | None = None,
         progress: bool = True,
+        sync: str | None = None,
+        representation: str = "bev",
+        input_voxel_scale: tuple[float, float, float] | list[float] = (1.0, 1.0, 1.0),
+        max_points: int = 0,
+        cache_variant: str | None = "auto",
     ) -> None:
         super().__init__()
         if isinstance(grid, Grid):
@@ -61,10 +85,30 @@ class MotionNetDataModule(L.LightningDataModule):
         self._num_frames = int(num_frames)
         self.frame_spacing = int(frame_spacing)
         self.future_steps = int(future_steps)
-        self.ego_compensation = bool(ego_compensation)
+        # Validates and resolves sync / representation / scale once, at construction.
+        self.clip_settings = ClipSettings(
+            self._grid,
+            self._num_frames,
+            self.frame_spacing,
+            self.future_steps,
+            bool(ego_compensation),
+            sync=sync,
+            representation=representation,
+            input_voxel_scale=tuple(float(v) for v in input_voxel_scale),
+            max_points=int(max_points),
+        )
+        self.ego_compensation = self.clip_settings.ego_compensation
+        self.sync = self.clip_settings.sync
+        self.representation = self.clip_settings.representation
+        variant = (
+            cache_variant_name(self.clip_settings) if cache_variant == "auto" else cache_variant
+        )
+        if variant:
+            self.cache_dir = f"{self.cache_dir}_{variant}"
         self.workers = int(workers)
         self.splits = None if splits is None else {k: list(v) for k, v in dict(splits).items()}
         self.on_error = on_error
+        self.on_bad_clip = on_bad_clip
         self.batch_size = int(batch_size)
         self.eval_batch_size = int(eval_batch_size)
         self.num_workers = int(num_workers)
@@ -90,6 +134,7 @@ class MotionNetDataModule(L.LightningDataModule):
             "frame_spacing": self.frame_spacing,
             "future_steps": self.future_steps,
             "ego_compensation": self.ego_compensation,
+            **self.clip_settings.config_extra(),
         }
 
     def prepare_data(self) -> None:
@@ -108,6 +153,10 @@ class MotionNetDataModule(L.LightningDataModule):
             frame_spacing=self.frame_spacing,
             future_steps=self.future_steps,
             ego_compensation=self.ego_compensation,
+            sync=self.sync,
+            representation=self.representation,
+            input_voxel_scale=self.clip_settings.input_voxel_scale,
+            max_points=self.clip_settings.max_points,
             workers=self.workers,
             splits=self.splits,
             progress=self.progress,
@@ -126,15 +175,18 @@ class MotionNetDataModule(L.LightningDataModule):
                     pairs=self.pairs and split == "train",
                     dtype=torch.float32,
                     limit=self.limit_clips,
+                    on_bad_clip=self.on_bad_clip,
                 )
 
     def _loader(self, split: str, batch_size: int, shuffle: bool) -> DataLoader:
         if split not in self.datasets:
             raise RuntimeError(f"no {split!r} dataset: call setup() first, or the cache lacks it")
-        return DataLoader(
+        # Shuffling: an order fixed by (seed, epoch) and a position saved in checkpoints, so a
+        # run resumed mid-epoch sees the batches an uninterrupted one would (fault.py).
+        loader = ResumableDataLoader if shuffle else DataLoader
+        return loader(
             self.datasets[split],
             batch_size=batch_size,
-            shuffle=shuffle,
             num_workers=self.num_workers,
             pin_memory=self.pin_memory,
             persistent_workers=self.persistent_workers,

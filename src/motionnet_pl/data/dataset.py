@@ -2,7 +2,10 @@
 
 One item (no batch axis):
 
-    bev               float   [T, Z, H, W]   occupancy, oldest frame first
+    bev               float   [T, Z, H, W]   occupancy, oldest frame first (Z, H, W of the input
+                                             grid, see representation.py); with a point
+                              float32 [T, P, 5]  representation (voxel, pillar): each frame's
+                                             points x, y, z, intensity, 1 (0 = padding)
     disp              float32 [F, 2, H, W]   absolute displacement to each future step, metres
     valid             bool    [F, H, W]
     cat               float32 [5, H, W]      soft class vector
@@ -16,6 +19,7 @@ One item (no batch axis):
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +30,10 @@ from motionnet_pl.data import cache
 from motionnet_pl.data.cache import CacheError
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.preprocess import load_cache
+from motionnet_pl.data.representation import point_tensor
 from motionnet_pl.data.targets import densify_targets
+
+log = logging.getLogger(__name__)
 
 TENSOR_KEYS = ("bev", "disp", "valid", "cat", "non_empty", "instance", "state", "sensor_to_global")
 
@@ -36,6 +43,10 @@ class ClipDataset(Dataset):
 
     ``manifest`` defaults to the cache's own (``load_cache``); ``dtype`` is the float type of
     ``bev``; ``limit`` keeps only the first ``limit`` items (tests, quick runs).
+    ``on_bad_clip``: a clip file that fails validation (truncated, edited, NaN, shape other than
+    the manifest's) raises ``CacheError`` naming the file (``"raise"``), or (``"skip"``) is
+    counted in ``bad_clips`` (clip id -> reason, per process), logged once, and replaced by the
+    next good item, so batches keep their size.
     """
 
     def __init__(
@@ -46,9 +57,20 @@ class ClipDataset(Dataset):
         pairs: bool = False,
         dtype: torch.dtype = torch.float32,
         limit: int | None = None,
+        on_bad_clip: str = "raise",
     ) -> None:
-        self.cache_dir = Path(cache_dir)
-        self.manifest = load_cache(cache_dir) if manifest is None else manifest
+        if on_bad_clip not in ("raise", "skip"):
+            raise ValueError(f"on_bad_clip must be 'raise' or 'skip', got {on_bad_clip!r}")
+        self.on_bad_clip = on_bad_clip
+        self.bad_clips: dict[str, str] = {}
+        # A URI (file://, memory://, s3://, ...) is read through fsspec, clip by clip.
+        remote = cache.is_uri(cache_dir)
+        self.cache_dir = cache_dir if remote else Path(cache_dir)
+        if manifest is None and remote:
+            manifest = cache.read_manifest(cache_dir, verify=True)
+        elif manifest is None:
+            manifest = load_cache(cache_dir)
+        self.manifest = manifest
         splits = self.manifest["splits"]
         if split not in splits:
             raise CacheError(
@@ -61,6 +83,14 @@ class ClipDataset(Dataset):
         self.grid = Grid(**cfg["grid"])
         self.future_steps = int(cfg["future_steps"])
         self.shape = (int(cfg["num_frames"]), self.grid.Z, self.grid.H, self.grid.W)
+        # Settings added after the first cache format: absent keys mean the defaults.
+        self.input_grid = Grid(**cfg["input_grid"]) if "input_grid" in cfg else self.grid
+        g = self.input_grid
+        self.input_shape = (self.shape[0], g.Z, g.H, g.W)
+        self.points = "points" in cfg
+        self._require = (("input_shape",) if "input_grid" in cfg else ()) + (
+            cache.POINT_KEYS if self.points else ()
+        )
         if pairs:
             items = [tuple(p) for p in splits[split]["pairs"]]
             if not items and splits[split]["clips"]:
@@ -78,17 +108,47 @@ class ClipDataset(Dataset):
     def load(self, clip_id: str) -> dict:
         """The item dict of one clip (see the module docstring)."""
         path = cache.clip_path(self.cache_dir, self.split, clip_id)
-        arrays = cache.read_clip(path, self.shape, self.future_steps)
-        bev = np.zeros(int(np.prod(self.shape)), dtype=np.float32)
-        bev[arrays["occ"]] = 1.0
+        arrays = cache.read_clip(
+            path, self.shape, self.future_steps, self.input_shape, self._require
+        )
+        if self.points:
+            # Coordinates stay float32 whatever ``dtype``: float16 would blur them by ~2 cm.
+            pts = point_tensor(
+                arrays["points_xyz"],
+                arrays["points_intensity"],
+                arrays["points_count"],
+                self.grid,
+            )
+            item = {"bev": torch.from_numpy(pts)}
+        else:
+            bev = np.zeros(int(np.prod(self.input_shape)), dtype=np.float32)
+            bev[arrays["occ"]] = 1.0
+            item = {"bev": torch.from_numpy(bev.reshape(self.input_shape)).to(self.dtype)}
         dense = densify_targets(arrays, self.grid)
-        item = {"bev": torch.from_numpy(bev.reshape(self.shape)).to(self.dtype)}
         item.update({k: torch.from_numpy(v) for k, v in dense.items()})
         item["sensor_to_global"] = torch.from_numpy(arrays["sensor_to_global"])
         item["clip_id"] = clip_id
         return item
 
     def __getitem__(self, index: int) -> dict:
+        if self.on_bad_clip == "raise":
+            return self._get(index)
+        for step in range(len(self.items)):
+            i = (index + step) % len(self.items)
+            try:
+                return self._get(i)
+            except CacheError as err:
+                key = str(self.items[i])
+                if key not in self.bad_clips:
+                    log.warning("skipping bad clip %s (on_bad_clip=skip): %s", key, err)
+                self.bad_clips[key] = str(err)
+        raise CacheError(
+            f"every item of split {self.split!r} of the cache at {self.cache_dir} failed "
+            f"validation ({len(self.bad_clips)} bad clips, e.g. "
+            f"{next(iter(self.bad_clips.values()))})"
+        )
+
+    def _get(self, index: int) -> dict:
         entry = self.items[index]
         if not self.pairs:
             return self.load(entry)
@@ -100,15 +160,27 @@ class ClipDataset(Dataset):
 
 def collate(items: list[dict]) -> dict:
     """Stack items into a batch: tensors get a leading B axis, ``clip_id`` becomes a list,
-    ``pair`` is collated the same way."""
+    ``pair`` is collated the same way. Point tensors ``bev [T, P, 5]`` of different ``P`` are
+    zero-padded (valid column 0) to the batch's largest."""
     if not items:
         raise ValueError("collate: no items")
     batch: dict = {}
     for key, value in items[0].items():
         if key == "pair":
             batch[key] = collate([it[key] for it in items])
+        elif key == "bev" and value.dim() == 3:
+            batch[key] = _pad_points([it[key] for it in items])
         elif isinstance(value, torch.Tensor):
             batch[key] = torch.stack([it[key] for it in items])
         else:
             batch[key] = [it[key] for it in items]
     return batch
+
+
+def _pad_points(points: list[torch.Tensor]) -> torch.Tensor:
+    """``[T, P_i, 5]`` tensors -> ``[B, T, max P_i, 5]``, zero rows as padding."""
+    p = max(x.shape[1] for x in points)
+    out = points[0].new_zeros((len(points), points[0].shape[0], p, points[0].shape[2]))
+    for b, x in enumerate(points):
+        out[b, :, : x.shape[1]] = x
+    return out

@@ -29,6 +29,14 @@ from motionnet_pl.data.cache import CacheError
 from motionnet_pl.data.geometry import transform_boxes
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.nuscenes import NuScenesReader
+from motionnet_pl.data.representation import (
+    POINT_REPRESENTATIONS,
+    cap_points,
+    check_representation,
+    input_grid,
+    quantise_points,
+)
+from motionnet_pl.data.sync import ICPSettings, resolve_sync, synchronised_frames
 from motionnet_pl.data.targets import compute_sparse_targets
 
 log = logging.getLogger(__name__)
@@ -68,23 +76,73 @@ def resolve_splits(root: str | Path, splits: dict | None) -> dict[str, list[str]
 
 @dataclass(frozen=True)
 class ClipSettings:
-    """What a clip is: grid, input frames and their spacing (sweeps), future steps (sweeps)."""
+    """What a clip is: grid, input frames and their spacing (sweeps), future steps (sweeps).
+
+    ``sync`` (``gt``, ``none``, ``icp``; None: from ``ego_compensation``, see
+    ``sync.resolve_sync``) moves the past sweeps into the current frame; after construction it
+    holds the effective mode and ``ego_compensation`` is ``sync != "none"``. ``representation``
+    (``bev``, ``voxel``, ``pillar``) and ``input_voxel_scale`` (input voxel = grid voxel x scale)
+    choose the input; ``max_points`` caps the points kept per frame for the point encoders
+    (0 = all).
+    """
 
     grid: Grid = field(default_factory=Grid)
     num_frames: int = 5
     frame_spacing: int = 4
     future_steps: int = 20
     ego_compensation: bool = True
+    sync: str | None = None
+    representation: str = "bev"
+    input_voxel_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    max_points: int = 0
+    icp: ICPSettings = field(default_factory=ICPSettings)
 
     def __post_init__(self) -> None:
         for name in ("num_frames", "frame_spacing", "future_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        sync = resolve_sync(self.sync, self.ego_compensation)
+        object.__setattr__(self, "sync", sync)
+        object.__setattr__(self, "ego_compensation", sync != "none")
+        check_representation(self.representation)
+        scale = tuple(float(v) for v in self.input_voxel_scale)
+        object.__setattr__(self, "input_voxel_scale", scale)
+        input_grid(self.grid, scale)  # fails early on a scale no adapter can map
+        if int(self.max_points) < 0:
+            raise ValueError(f"max_points must be >= 0, got {self.max_points}")
 
     @property
     def shape(self) -> tuple[int, int, int, int]:
-        """Input layout T, Z, H, W."""
+        """Target layout T, Z, H, W (the target grid; the input too at the default scale)."""
         return (self.num_frames, self.grid.Z, self.grid.H, self.grid.W)
+
+    @property
+    def input_grid(self) -> Grid:
+        return input_grid(self.grid, self.input_voxel_scale)
+
+    @property
+    def input_shape(self) -> tuple[int, int, int, int]:
+        """Input occupancy layout T, Z, H, W on the input grid."""
+        g = self.input_grid
+        return (self.num_frames, g.Z, g.H, g.W)
+
+    @property
+    def points(self) -> bool:
+        """Whether clips store the points of each frame (the point encoders read them)."""
+        return self.representation in POINT_REPRESENTATIONS
+
+    def config_extra(self) -> dict:
+        """Cache-config fields beyond the original ones; empty at the defaults so that caches
+        built before these settings existed keep their fingerprint."""
+        extra: dict = {}
+        if self.sync == "icp":
+            extra["sync"] = "icp"
+            extra["icp"] = self.icp.to_dict()
+        if self.input_voxel_scale != (1.0, 1.0, 1.0):
+            extra["input_grid"] = self.input_grid.to_dict()
+        if self.points:
+            extra["points"] = {"max_points": int(self.max_points)}
+        return extra
 
 
 class ClipBuilder:
@@ -93,6 +151,7 @@ class ClipBuilder:
     def __init__(self, reader: NuScenesReader, settings: ClipSettings) -> None:
         self.reader = reader
         self.settings = settings
+        # read_sweeps includes the synchronisation (ICP), occupancy the point arrays.
         self.timings = {"read_sweeps": 0.0, "boxes": 0.0, "occupancy": 0.0, "targets": 0.0}
         self._boxes: dict[str, dict[str, np.ndarray]] = {}
 
@@ -113,10 +172,8 @@ class ClipBuilder:
         st, r, g = self.settings, self.reader, self.settings.grid
         current = sweeps[s]
         t0 = time.perf_counter()
-        frames = [
-            r.points_in_frame(sweeps[s - st.frame_spacing * k], current, st.ego_compensation)
-            for k in range(st.num_frames - 1, -1, -1)
-        ]
+        frame_sweeps = [sweeps[s - st.frame_spacing * k] for k in range(st.num_frames - 1, -1, -1)]
+        frames, _ = synchronised_frames(r, frame_sweeps, st.sync, st.icp)
         # The current frame's points (last) are also the target points: same close filter.
         points = frames[-1]
         pose = r.sensor_to_global(current)
@@ -133,8 +190,12 @@ class ClipBuilder:
         boxes = transform_boxes(np.linalg.inv(pose), boxes)
         categories = np.array([r.instance_class(tok) for tok in tokens], dtype=np.int64)
         t2 = time.perf_counter()
-        occ = np.stack([occupancy(p, g) for p in frames])
+        in_grid = st.input_grid
+        occ = np.stack([occupancy(p, in_grid) for p in frames])
         occ_idx = np.flatnonzero(occ).astype(np.uint32)
+        extra = self._points(frames) if st.points else {}
+        if in_grid is not g:
+            extra["input_shape"] = np.array(st.input_shape, dtype=np.int64)
         t3 = time.perf_counter()
         sparse = compute_sparse_targets(points, boxes, categories, g, st.future_steps)
         # Box index + 1 -> scene-global id, so the two clips of a pair share ids.
@@ -155,7 +216,16 @@ class ClipBuilder:
             "sensor_to_global": np.asarray(pose, dtype=np.float64),
             "timestamp": np.array(int(current["timestamp"]), dtype=np.int64),
             "shape": np.array(st.shape, dtype=np.int64),
+            **extra,
         }
+
+    def _points(self, frames: list[np.ndarray]) -> dict[str, np.ndarray]:
+        """The in-crop points of each frame, capped and quantised (``representation``)."""
+        st = self.settings
+        kept = [cap_points(p[st.grid.crop_mask(p)], st.max_points) for p in frames]
+        xyz, intensity = quantise_points(np.concatenate(kept), st.grid)
+        counts = np.array([len(p) for p in kept], dtype=np.int32)
+        return {"points_xyz": xyz, "points_intensity": intensity, "points_count": counts}
 
 
 def scene_instance_ids(reader: NuScenesReader, scene: dict) -> dict[str, int]:
@@ -256,14 +326,17 @@ def _process_scene(task: tuple[str, str]) -> dict:
         for m in members:
             cid = clip_id(name, m)
             path = cache.clip_path(job.out, split, cid)
-            if cache.is_valid_clip(path, st.shape, st.future_steps):
+            if cache.is_valid_clip(
+                path, st.shape, st.future_steps, _input_shape(st), _required_keys(st)
+            ):
                 res["reused"] += 1
                 ok.append(cid)
                 continue
             try:
                 cache.write_clip(path, builder.build(sweeps, m, ids))
             except DATA_ERRORS as e:
-                if job.on_error == "raise":
+                # A full or read-only disk is no bad clip: stop, whatever on_error says.
+                if job.on_error == "raise" or isinstance(e, cache.CacheWriteError):
                     raise
                 res["skipped"].append(_skip(cid, e))
                 continue
@@ -275,6 +348,15 @@ def _process_scene(task: tuple[str, str]) -> dict:
             res["pairs"].append(ok)
     res["timings"] = builder.timings
     return res
+
+
+def _input_shape(settings: ClipSettings) -> tuple[int, ...] | None:
+    return None if settings.input_voxel_scale == (1.0, 1.0, 1.0) else settings.input_shape
+
+
+def _required_keys(settings: ClipSettings) -> tuple[str, ...]:
+    keys = ("input_shape",) if _input_shape(settings) else ()
+    return keys + (cache.POINT_KEYS if settings.points else ())
 
 
 def build_config(
@@ -304,6 +386,7 @@ def build_config(
         "history_train": history_train,
         "history_eval": history_eval,
         "splits_sha256": cache.fingerprint(splits),
+        **settings.config_extra(),
     }
 
 
@@ -345,6 +428,10 @@ def preprocess(
     history_eval: int = 25,
     on_error: str = "skip",
     version: str | None = None,
+    sync: str | None = None,
+    representation: str = "bev",
+    input_voxel_scale: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    max_points: int = 0,
 ) -> dict:
     """Build (or complete) the clip cache of a nuScenes-format dataset; returns the manifest.
 
@@ -354,13 +441,23 @@ def preprocess(
     are in keyframes (1 = 2 Hz), ``history_*`` in sweeps including the current one.
     ``on_error="skip"`` records a bad scene or clip in ``skipped`` with its reason; ``"raise"``
     lets the error propagate. A cache built with another config is refused (``CacheError``).
+    ``sync``, ``representation``, ``input_voxel_scale`` and ``max_points``: see
+    ``ClipSettings``.
     """
     if on_error not in ("skip", "raise"):
         raise ValueError(f"on_error must be 'skip' or 'raise', got {on_error!r}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     settings = ClipSettings(
-        grid or Grid(), num_frames, frame_spacing, future_steps, ego_compensation
+        grid or Grid(),
+        num_frames,
+        frame_spacing,
+        future_steps,
+        ego_compensation,
+        sync=sync,
+        representation=representation,
+        input_voxel_scale=tuple(input_voxel_scale),
+        max_points=max_points,
     )
     out = Path(out)
     reader = NuScenesReader(root, version)

@@ -23,6 +23,8 @@ class LossTerm:
     Attributes:
         name: short identifier, used in the logged key ``train/loss_<name>``.
         weight: non-negative multiplier applied by the LightningModule (not by the term).
+        task: the task the term belongs to (default: its name); an MGDA hook balances tasks,
+            each the weighted sum of its terms.
         needs_pair: class attribute; ``False`` here. Terms that set it ``True`` (the temporal
             consistency terms) are only given paired train batches, in which ``batch["pair"]``
             holds the second clip's batch (same keys as ``batch``) and
@@ -35,10 +37,13 @@ class LossTerm:
 
     needs_pair: bool = False
 
-    def __init__(self, name: str, weight: float = 1.0) -> None:
+    def __init__(self, name: str, weight: float = 1.0, task: str | None = None) -> None:
         if not isinstance(name, str) or not name:
             raise ValueError(f"loss term name must be a non-empty string, got {name!r}")
+        if task is not None and (not isinstance(task, str) or not task):
+            raise ValueError(f"loss term {name!r}: task must be a non-empty string, got {task!r}")
         self.name = name
+        self.task = task or name
         try:
             weight = float(weight)
         except (TypeError, ValueError):

@@ -75,18 +75,24 @@ class TemporalConvBnReLU(nn.Module):
 
 
 class EncoderLevel(nn.Module):
-    """One pyramid level: per-frame 2D convs (the first with stride 2), then an optional
-    temporal conv (an STC block when present).
+    """One pyramid level: per-frame 2D convs (the first with stride ``stride``, 2 in the
+    pyramid, 1 in the early-fusion blocks), then an optional temporal conv (an STC block when
+    present).
 
-    ``[B, T, C_in, H, W] -> [B, T', C_out, H / 2, W / 2]`` with ``T' = T - k + 1`` for a temporal
-    kernel ``k`` and ``T' = T`` without one (``temporal_kernel = 0``).
+    ``[B, T, C_in, H, W] -> [B, T', C_out, H / stride, W / stride]`` with ``T' = T - k + 1`` for a
+    temporal kernel ``k`` and ``T' = T`` without one (``temporal_kernel = 0``).
     """
 
     def __init__(
-        self, in_channels: int, out_channels: int, temporal_kernel: int = 0, num_convs: int = 2
+        self,
+        in_channels: int,
+        out_channels: int,
+        temporal_kernel: int = 0,
+        num_convs: int = 2,
+        stride: int = 2,
     ):
         super().__init__()
-        self.convs = conv_stack(in_channels, out_channels, num_convs, stride=2)
+        self.convs = conv_stack(in_channels, out_channels, num_convs, stride=stride)
         self.temporal = (
             TemporalConvBnReLU(out_channels, temporal_kernel) if temporal_kernel > 0 else None
         )

@@ -32,6 +32,9 @@ class MotionNetHeads(nn.Module):
     step ``s``, coordinate ``c``: 0 = x = axis H, 1 = y), as in the authors' release; they are
     the relative offsets between adjacent future steps.
 
+    With ``relative=False`` the motion channels are read as the absolute displacement at each
+    step (direct regression) and the output says so (``MotionNetOutput.relative``).
+
     With ``use_state=False`` there is no state head and ``state`` is a constant prediction of
     "moving" everywhere, so state-based jitter suppression leaves the motion untouched.
 
@@ -47,9 +50,11 @@ class MotionNetHeads(nn.Module):
         future_steps: int = 20,
         hidden_channels: int = 32,
         use_state: bool = True,
+        relative: bool = True,
     ):
         super().__init__()
         self.in_channels = in_channels
+        self.relative = bool(relative)
         self.num_classes = num_classes
         self.num_states = num_states
         self.future_steps = future_steps
@@ -70,4 +75,6 @@ class MotionNetHeads(nn.Module):
             batch, _, height, width = feat.shape
             state = feat.new_zeros(batch, self.num_states, height, width)
             state[:, 1:] = _CONSTANT_LOGIT_MARGIN
-        return MotionNetOutput(disp=disp, cls=self.cls(feat), state=state)
+        return MotionNetOutput(
+            disp=disp, cls=self.cls(feat), state=state, relative=self.relative
+        )

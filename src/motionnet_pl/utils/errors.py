@@ -11,9 +11,15 @@ from typing import Any
 def user_error_types() -> tuple[type[BaseException], ...]:
     """Errors that mean bad input or config, reported without a traceback."""
     from motionnet_pl.checkpoints import CheckpointError
+    from motionnet_pl.schema import ConfigError
     from motionnet_pl.utils.tracking import TrackingError
 
-    types: list[type[BaseException]] = [CheckpointError, TrackingError, FileNotFoundError]
+    types: list[type[BaseException]] = [
+        CheckpointError,
+        ConfigError,
+        TrackingError,
+        FileNotFoundError,
+    ]
     try:
         from motionnet_pl.data.cache import CacheError
 

@@ -1,0 +1,17 @@
+# @package _global_
+# Table 1 of the paper, row "MotionNet + {L} + MGDA".
+defaults:
+  - override /loss: all
+  - override /optim: mgda
+
+trainer:
+  max_epochs: 70
+
+table: "1"  # the MLflow tags `table` and `row` (utils/tracking.job_tags)
+row: "MotionNet + {L} + MGDA"
+method_name: "MotionNet + {L} + MGDA"
+logger:
+  run_name: "table1/t1_all_mgda"
+  tags:
+    table: "1"
+    row: "MotionNet + {L} + MGDA"

@@ -1,0 +1,1 @@
+"""Hydra configs shipped by the example backbone (read as ``pkg://motionnet_example_backbone.conf``)."""

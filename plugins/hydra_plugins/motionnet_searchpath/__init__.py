@@ -1,0 +1,1 @@
+"""motionnet-pl's Hydra SearchPathPlugin (``hydra_plugins`` is a namespace package)."""

@@ -1,0 +1,372 @@
+"""Fast inference: BatchNorm folding, channels-last layout, torch.compile, bf16 autocast, and a
+streaming predictor that takes one LiDAR sweep at a time.
+
+``compile_for_inference(model, ...)`` returns a callable ``bev [B, T, Z, H, W] -> MotionNetOutput``
+(fp32 outputs whatever the compute precision) that leaves the given model untouched.
+``StreamingPredictor`` keeps a ring buffer of past sweeps, compensates ego motion, voxelises,
+runs the fast model and suppresses jitter, timing each stage.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from motionnet_pl.data.bev import occupancy
+from motionnet_pl.data.geometry import transform_points
+from motionnet_pl.data.grid import Grid
+from motionnet_pl.models.output import MotionNetOutput
+from motionnet_pl.postprocess import suppress_jitter
+
+PRECISIONS = ("fp32", "bf16")
+_CONV_BN = {nn.Conv2d: nn.BatchNorm2d, nn.Conv3d: nn.BatchNorm3d}
+
+
+# ---------------------------------------------------------------------------- BatchNorm folding
+def fold_conv_bn(conv: nn.Conv2d | nn.Conv3d, bn: nn.BatchNorm2d | nn.BatchNorm3d) -> nn.Module:
+    """A new convolution equal to ``bn(conv(x))`` with ``bn`` in eval mode (running statistics).
+
+    ``w' = w * gamma / sqrt(var + eps)`` per output channel and
+    ``b' = (b - mean) * gamma / sqrt(var + eps) + beta`` (``b = 0`` for a conv without bias).
+    The arithmetic is done in float64 and cast back, so the folded weights carry no extra
+    rounding beyond the final cast.
+    """
+    if type(conv) not in _CONV_BN or not isinstance(bn, _CONV_BN[type(conv)]):
+        raise TypeError(
+            f"fold_conv_bn: expected Conv2d + BatchNorm2d or Conv3d + BatchNorm3d, got "
+            f"{type(conv).__name__} + {type(bn).__name__}"
+        )
+    if bn.num_features != conv.out_channels:
+        raise ValueError(
+            f"fold_conv_bn: BatchNorm has {bn.num_features} features, conv has "
+            f"{conv.out_channels} output channels"
+        )
+    if bn.running_mean is None or bn.running_var is None:
+        raise ValueError("fold_conv_bn: BatchNorm without running statistics cannot be folded")
+    dtype = conv.weight.dtype
+    w = conv.weight.detach().double()
+    b = (
+        conv.bias.detach().double()
+        if conv.bias is not None
+        else torch.zeros(conv.out_channels, dtype=torch.float64, device=w.device)
+    )
+    gamma = bn.weight.detach().double() if bn.weight is not None else torch.ones_like(b)
+    beta = bn.bias.detach().double() if bn.bias is not None else torch.zeros_like(b)
+    scale = gamma / torch.sqrt(bn.running_var.double() + bn.eps)
+    fused = copy.deepcopy(conv)
+    fused.weight = nn.Parameter(
+        (w * scale.reshape(-1, *([1] * (w.dim() - 1)))).to(dtype), requires_grad=False
+    )
+    fused.bias = nn.Parameter(
+        ((b - bn.running_mean.double()) * scale + beta).to(dtype), requires_grad=False
+    )
+    return fused
+
+
+def fold_batchnorm(model: nn.Module) -> nn.Module:
+    """A copy of ``model`` in eval mode with every ``(conv, bn)`` pair folded.
+
+    A pair is a module holding a ``conv`` (Conv2d / Conv3d) and a ``bn`` (BatchNorm2d / 3d)
+    attribute whose forward is ``act(bn(conv(x)))``, as ``ConvBnReLU2d`` and
+    ``TemporalConvBnReLU`` of ``motionnet_pl.models.blocks`` (STPN and heads); ``bn`` becomes an
+    ``nn.Identity``. Returns the copy; ``model`` itself is left unchanged.
+    """
+    folded = copy.deepcopy(model).eval()
+    for module in folded.modules():
+        conv, bn = getattr(module, "conv", None), getattr(module, "bn", None)
+        if type(conv) in _CONV_BN and isinstance(bn, _CONV_BN[type(conv)]):
+            module.conv = fold_conv_bn(conv, bn)
+            module.bn = nn.Identity()
+    return folded
+
+
+def count_batchnorm(model: nn.Module) -> int:
+    """Number of BatchNorm modules left in ``model``."""
+    return sum(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in model.modules())
+
+
+# ------------------------------------------------------------------------------- memory layout
+def to_channels_last(model: nn.Module) -> nn.Module:
+    """Convert 2D conv weights to ``channels_last`` and 3D conv weights to ``channels_last_3d``
+    in place (the rest of the model is 1-D parameters); returns ``model``.
+
+    ``model.to(memory_format=...)`` refuses a model holding both 4-D and 5-D weights, hence the
+    per-module conversion.
+    """
+    for module in model.modules():
+        if isinstance(module, nn.Conv2d):
+            module.weight.data = module.weight.data.contiguous(memory_format=torch.channels_last)
+        elif isinstance(module, nn.Conv3d):
+            module.weight.data = module.weight.data.contiguous(
+                memory_format=torch.channels_last_3d
+            )
+    return model
+
+
+def bev_channels_last(bev: torch.Tensor) -> torch.Tensor:
+    """``bev [B, T, Z, H, W]`` with memory order ``B, T, H, W, Z``: every frame (``Z`` the conv
+    channels) is then channels-last after ``flatten(0, 1)`` without a copy."""
+    return bev.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+
+
+# --------------------------------------------------------------------------- the fast callable
+def bf16_supported() -> bool:
+    """Whether this CPU has native bf16 arithmetic (AVX512-BF16 or AMX), per oneDNN."""
+    mkldnn = getattr(torch.backends, "mkldnn", None)
+    return bool(mkldnn is not None and getattr(mkldnn, "is_available", lambda: False)()) and bool(
+        torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    )
+
+
+@dataclass
+class InferenceSettings:
+    """What ``compile_for_inference`` applied (for reports)."""
+
+    precision: str
+    backend: str | None
+    channels_last: bool
+    fold_bn: bool
+    compile: bool
+    device: str
+
+
+class FastPredictor:
+    """``__call__(bev [B, T, Z, H, W]) -> MotionNetOutput`` (fp32 tensors) of a prepared copy.
+
+    Built by ``compile_for_inference``; ``module`` is the prepared (folded, re-laid) network
+    and ``settings`` says what was applied.
+    """
+
+    def __init__(self, module: nn.Module, settings: InferenceSettings):
+        self.module = module
+        self.settings = settings
+        self._forward = module
+        if settings.compile:
+            backend = settings.backend or "inductor"
+            # Freezing (weights as constants, prepacked for oneDNN) acts under inference mode;
+            # passed per call rather than set globally so other compiles are unaffected.
+            options = {"freezing": True} if backend == "inductor" else None
+            self._forward = torch.compile(module, backend=backend, options=options)
+
+    def __call__(self, bev: torch.Tensor) -> MotionNetOutput:
+        if bev.dim() != 5:
+            raise ValueError(f"expected bev [B, T, Z, H, W], got shape {list(bev.shape)}")
+        device = torch.device(self.settings.device)
+        bev = bev.to(device=device, dtype=torch.float32)
+        if self.settings.channels_last:
+            bev = bev_channels_last(bev)
+        with torch.inference_mode():
+            if self.settings.precision == "bf16":
+                with torch.autocast(device_type=device.type, dtype=torch.bfloat16):
+                    out = self._forward(bev)
+            else:
+                out = self._forward(bev)
+            return MotionNetOutput(
+                disp=out.disp.float().contiguous(),
+                cls=out.cls.float().contiguous(),
+                state=out.state.float().contiguous(),
+            )
+
+    def __repr__(self) -> str:
+        return f"FastPredictor({self.settings})"
+
+
+def compile_for_inference(
+    model: nn.Module,
+    precision: str = "fp32",
+    backend: str | None = "inductor",
+    channels_last: bool = True,
+    fold_bn: bool = True,
+    compile: bool = True,
+    device: str | torch.device | None = None,
+) -> FastPredictor:
+    """Prepare a copy of ``model`` (``bev [B, T, Z, H, W] -> MotionNetOutput``) for inference.
+
+    Args:
+        model: the network; not modified (a copy is folded and re-laid).
+        precision: ``"fp32"`` or ``"bf16"`` (autocast to bfloat16: native on CPUs with
+            AVX512-BF16 / AMX and on CUDA GPUs; on others it runs, slowly). Outputs are fp32.
+        backend: ``torch.compile`` backend (``"inductor"``; on CPU it generates C++ with gcc).
+        channels_last: convolution weights and the input in channels-last order (oneDNN's
+            native layout on CPU, tensor cores' on GPU).
+        fold_bn: fold every BatchNorm into its convolution (``fold_batchnorm``).
+        compile: wrap in ``torch.compile``; the first call compiles (tens of seconds on CPU).
+            With inductor, freezing (weights as constants, prepacked for oneDNN) is on.
+        device: where to run; default: where the model's parameters are.
+
+    Tolerances (tests/test_inference.py): fp32 with every option within 1e-4 absolute of
+    eager fp32 on the motion output; bf16 within a few 1e-2 on logits and motion of a
+    random network, with argmax classes agreeing on >= 99 % of cells.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if device is None:
+        param = next(model.parameters(), None)
+        device = param.device if param is not None else torch.device("cpu")
+    device = torch.device(device)
+    module = fold_batchnorm(model) if fold_bn else copy.deepcopy(model).eval()
+    module = module.to(device)
+    for p in module.parameters():
+        p.requires_grad_(False)
+    if channels_last:
+        to_channels_last(module)
+    settings = InferenceSettings(
+        precision=precision,
+        backend=backend if compile else None,
+        channels_last=channels_last,
+        fold_bn=fold_bn,
+        compile=compile,
+        device=str(device),
+    )
+    return FastPredictor(module, settings)
+
+
+# ------------------------------------------------------------------------------------ streaming
+STAGES = ("compensate", "occupancy", "model", "postprocess")
+
+
+@dataclass
+class StreamingPrediction:
+    """The BEV prediction for the newest sweep (numpy, the grid of the predictor).
+
+    disp:      float32 [S, 2, H, W] absolute displacement to each future step, metres,
+               jitter-suppressed (S = 20 steps of 0.05 s; channel 0 is x = axis H).
+    cls:       int64 [H, W] predicted class (0 background .. 4 others).
+    state:     int64 [H, W] predicted motion state (0 static, 1 moving).
+    occupied:  bool [H, W] cells of the newest sweep holding at least one point.
+    timestamp: timestamp of the newest sweep as given to ``push`` (nuScenes: microseconds).
+    history_complete: False while fewer than ``(T - 1) * spacing + 1`` sweeps have been pushed;
+               the missing past frames are then the oldest sweep pushed so far.
+    timings:   seconds per stage (``STAGES``) and ``total``.
+    """
+
+    disp: np.ndarray
+    cls: np.ndarray
+    state: np.ndarray
+    occupied: np.ndarray
+    timestamp: int | None
+    history_complete: bool
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class StreamingPredictor:
+    """Online MotionNet: one LiDAR sweep in, the prediction for that sweep out.
+
+    Keeps the last ``(num_frames - 1) * frame_spacing + 1`` sweeps (points in their own sensor
+    frame and the sensor -> global pose) in a ring buffer. Each ``push`` moves the past sweeps
+    that the input uses (every ``frame_spacing``-th one back from the newest, SPEC section 1)
+    into the newest sweep's sensor frame, drops the points with |x| < ``remove_close`` and
+    |y| < ``remove_close``, voxelises every frame (``data.bev.occupancy``), runs the model and
+    suppresses jitter (``postprocess.suppress_jitter``).
+
+    Args:
+        model: a network ``bev [1, T, Z, H, W] -> MotionNetOutput`` (prepared here with
+            ``compile_for_inference(model, **fast)``), or an already prepared callable
+            (``FastPredictor``), used as it is.
+        grid: the BEV grid the model was trained on.
+        num_frames: input frames T; ``frame_spacing``: sweeps between them (4 = 0.2 s at 20 Hz).
+        remove_close: half-side of the ego square to drop, metres (None: keep all).
+        postprocess: ``suppress_jitter`` keyword arguments (``use_class``, ``use_state``,
+            ``min_norm``).
+        fast: ``compile_for_inference`` keyword arguments when ``model`` is an ``nn.Module``.
+    """
+
+    def __init__(
+        self,
+        model: nn.Module | Callable[[torch.Tensor], MotionNetOutput],
+        grid: Grid | None = None,
+        num_frames: int = 5,
+        frame_spacing: int = 4,
+        remove_close: float | None = 1.0,
+        postprocess: dict | None = None,
+        fast: dict | None = None,
+    ):
+        if num_frames < 1 or frame_spacing < 1:
+            raise ValueError(
+                f"num_frames and frame_spacing must be >= 1, got {num_frames}, {frame_spacing}"
+            )
+        self.grid = grid or Grid()
+        self.num_frames = int(num_frames)
+        self.frame_spacing = int(frame_spacing)
+        self.remove_close = remove_close
+        self.postprocess = dict(postprocess or {})
+        if isinstance(model, nn.Module):
+            self.predict = compile_for_inference(model, **dict(fast or {}))
+        else:
+            self.predict = model
+        self.history = (self.num_frames - 1) * self.frame_spacing + 1
+        self._buffer: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self.history)
+
+    def reset(self) -> None:
+        """Forget every buffered sweep (a new scene)."""
+        self._buffer.clear()
+
+    def __len__(self) -> int:
+        return len(self._buffer)
+
+    def push(
+        self, points: np.ndarray, sensor_to_global: np.ndarray, timestamp: int | None = None
+    ) -> StreamingPrediction:
+        """Add the newest sweep and predict for it.
+
+        Args:
+            points: float [N, >=3] (x, y, z, ... metres) in the sweep's own sensor frame.
+            sensor_to_global: float [4, 4] pose of the sensor at the sweep's time.
+            timestamp: carried through to the result.
+        """
+        points = np.asarray(points)
+        pose = np.asarray(sensor_to_global, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] < 3 or not np.issubdtype(points.dtype, np.number):
+            raise ValueError(f"push: points must be numeric [N, >=3], got {points.shape}")
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"push: sensor_to_global must be a finite [4, 4], got {pose.shape}")
+        self._buffer.append((points[:, :3].astype(np.float32, copy=False), pose))
+        return self._predict(timestamp)
+
+    def frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The buffered (points, pose) of the input frames, oldest first (newest last)."""
+        newest = len(self._buffer) - 1
+        picks = [
+            max(newest - self.frame_spacing * k, 0) for k in range(self.num_frames - 1, -1, -1)
+        ]
+        return [self._buffer[i] for i in picks]
+
+    def _predict(self, timestamp: int | None) -> StreamingPrediction:
+        t0 = time.perf_counter()
+        frames = self.frames()
+        global_to_now = np.linalg.inv(frames[-1][1])
+        moved = []
+        for pts, pose in frames:
+            if pose is not frames[-1][1]:
+                pts = transform_points(global_to_now @ pose, pts)
+            if self.remove_close:
+                r = self.remove_close
+                pts = pts[~((np.abs(pts[:, 0]) < r) & (np.abs(pts[:, 1]) < r))]
+            moved.append(pts)
+        t1 = time.perf_counter()
+        occ = np.stack([occupancy(p, self.grid) for p in moved])
+        bev = torch.from_numpy(occ).unsqueeze(0).float()
+        t2 = time.perf_counter()
+        out = self.predict(bev)
+        t3 = time.perf_counter()
+        disp = suppress_jitter(out.absolute_disp(), out.cls, out.state, **self.postprocess)
+        result = StreamingPrediction(
+            disp=disp[0].numpy(),
+            cls=out.cls[0].argmax(dim=0).numpy(),
+            state=out.state[0].argmax(dim=0).numpy(),
+            occupied=occ[-1].any(axis=0),
+            timestamp=timestamp,
+            history_complete=len(self._buffer) == self.history,
+        )
+        t4 = time.perf_counter()
+        result.timings = dict(
+            zip(STAGES + ("total",), (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0), strict=True)
+        )
+        return result

@@ -1,0 +1,304 @@
+"""The spatio-temporal consistency terms of MotionNet (paper section 3.4, SPEC section 4).
+
+All three act on the predicted RELATIVE offsets ``outputs.relative_disp() [B, S, 2, H, W]``
+(metres, S = 20 steps, channel 0 = x = axis H) and use the batch keys of ARCHITECTURE.md
+"Batches": ``instance [B, H, W]`` (scene-global ids, 0 none, shared by the two clips of a train
+pair), ``cat [B, 5, H, W]``, ``non_empty [B, H, W]``, ``sensor_to_global [B, 4, 4]``. The second
+clip of a pair (0.05 s later) is ``batch["pair"]`` with its predictions in
+``batch["pair"]["outputs"]``.
+
+Everything is vectorised over batch and instances: the cells of all clips are sorted once by
+(sample, instance), and per-instance sums are segment reductions (``index_add_``) over that
+order. Shapes never depend on the data, so nothing synchronises host and device.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from motionnet_pl.data.grid import Grid
+from motionnet_pl.losses.base import LossTerm, check_shape
+from motionnet_pl.models.output import MotionNetOutput
+
+
+def _pair_of(term: LossTerm, batch: dict[str, Any]) -> tuple[dict[str, Any], MotionNetOutput]:
+    """The second clip's batch and predictions, or a clear error naming the missing key."""
+    pair = batch.get("pair")
+    if pair is None or "outputs" not in pair:
+        raise ValueError(
+            f"loss term {term.name!r} needs train pairs: batch['pair'] with "
+            "batch['pair']['outputs'] (set data.pairs=true)"
+        )
+    return pair, pair["outputs"]
+
+
+class _Segments:
+    """The cells of C clips of a batch grouped by (sample, instance) and by (.., clip).
+
+    ``instance``: int [C, B, H, W] (0 = no instance). The cells, flattened in (b, c, h, w) order,
+    are stably sorted by (b, instance), so inside a group the clips come in order and each
+    clip's cells in raster order (``h * W + w``, the authors' "adjacent in index"). A segment is
+    one (b, instance, clip) run of that order.
+
+    Attributes (M = B * C * H * W; segment tables have M rows, rows past the last segment are
+    empty):
+        order:   [M] flat (b, c, h, w) index of each sorted position.
+        seg:     [M] segment id of each sorted position.
+        same:    [M - 1] True where sorted positions k and k + 1 are in the same segment of a
+                 real instance (the index-adjacent pairs).
+        count:   [M] number of cells per segment (0 for background runs and unused rows).
+        clip:    [M] clip index of each segment.
+        group:   [M] (b, instance) group id of each segment.
+    """
+
+    def __init__(self, instance: torch.Tensor) -> None:
+        c, b, h, w = instance.shape
+        inst = instance.permute(1, 0, 2, 3).reshape(-1).long()  # (b, c, h, w) order
+        device = inst.device
+        m = inst.numel()
+        sample = torch.arange(b, device=device).repeat_interleave(c * h * w)
+        clip = torch.arange(c, device=device).repeat_interleave(h * w).repeat(b)
+        # (sample, instance) as one int64 key; the bound stays a tensor (no host sync).
+        key = sample * (inst.max().clamp(min=0) + 1) + inst.clamp(min=0)
+        key_sorted, order = torch.sort(key, stable=True)
+        clip_sorted = clip[order]
+        inst_sorted = inst[order]
+        new_group = key_sorted[1:] != key_sorted[:-1]
+        new_seg = new_group | (clip_sorted[1:] != clip_sorted[:-1])
+        zero = torch.zeros(1, dtype=torch.long, device=device)
+        group = torch.cat([zero, torch.cumsum(new_group.long(), 0)])
+        seg = torch.cat([zero, torch.cumsum(new_seg.long(), 0)])
+        real = inst_sorted > 0
+        self.order = order
+        self.seg = seg
+        self.same = ~new_seg & real[1:]
+        self.count = torch.zeros(m, dtype=torch.long, device=device).index_add_(0, seg, real.long())
+        self.clip = torch.zeros(m, dtype=torch.long, device=device).index_copy_(0, seg, clip_sorted)
+        self.group = torch.full((m,), -1, dtype=torch.long, device=device).index_copy_(
+            0, seg, group
+        )
+
+    def both_clips(self) -> torch.Tensor:
+        """[M] bool: segment s is clip 0 of an instance whose clip-1 segment is s + 1."""
+        nxt = torch.cat([self.group[1:], self.group.new_full((1,), -2)])
+        nxt_clip = torch.cat([self.clip[1:], self.clip.new_zeros(1)])
+        nxt_count = torch.cat([self.count[1:], self.count.new_zeros(1)])
+        return ((self.count > 0) & (self.clip == 0) & (nxt == self.group) & (nxt_clip == 1)) & (
+            nxt_count > 0
+        )
+
+    def sorted_values(self, values: torch.Tensor) -> torch.Tensor:
+        """[C, B, S, 2, H, W] -> [M, S * 2] in sorted order."""
+        c, b, s, two, h, w = values.shape
+        flat = values.permute(1, 0, 4, 5, 2, 3).reshape(b * c * h * w, s * two)
+        return flat[self.order]
+
+
+def _stack_clips(term: LossTerm, outputs: MotionNetOutput, batch: dict[str, Any], pairs: bool):
+    """Relative offsets [C, B, S, 2, H, W] and instance maps [C, B, H, W] of the clips used."""
+    rel = outputs.relative_disp()
+    b, s, _, h, w = rel.shape
+    check_shape(term.name, "outputs.disp", rel, (b, s, 2, h, w))
+    check_shape(term.name, "batch['instance']", batch["instance"], (b, h, w))
+    rels, insts = [rel], [batch["instance"]]
+    if pairs:
+        pair, pair_out = _pair_of(term, batch)
+        rel2 = pair_out.relative_disp()
+        check_shape(term.name, "batch['pair']['outputs'].disp", rel2, (b, s, 2, h, w))
+        check_shape(term.name, "batch['pair']['instance']", pair["instance"], (b, h, w))
+        rels.append(rel2)
+        insts.append(pair["instance"])
+    return torch.stack(rels), torch.stack(insts)
+
+
+class SpatialConsistencyLoss(LossTerm):
+    """L_s (alpha = 15): motions of index-adjacent cells of one instance should agree.
+
+    Per instance and clip, the cells in raster order (``h * W + w``) form consecutive pairs;
+    the instance's value is the smooth L1 (beta 1) between the relative offsets of each pair,
+    averaged over pairs, steps and the two coordinates (0 for an instance with one cell).
+    With ``pairs=True`` (the authors' setting) both clips of a train pair count: the term is
+    the sum of the two clips' values per instance, averaged over the instances present in both
+    clips. With ``pairs=False`` only the batch's own clip counts, averaged over its instances.
+    0 when there is no such instance.
+    """
+
+    def __init__(
+        self,
+        weight: float = 15.0,
+        pairs: bool = True,
+        name: str = "spatial",
+        task: str | None = None,
+    ) -> None:
+        super().__init__(name, weight, task)
+        self.pairs = bool(pairs)
+        self.needs_pair = self.pairs
+
+    def forward(self, outputs: MotionNetOutput, batch: dict[str, Any]) -> torch.Tensor:
+        rel, inst = _stack_clips(self, outputs, batch, self.pairs)
+        segs = _Segments(inst)
+        vals = segs.sorted_values(rel)
+        diff = F.smooth_l1_loss(vals[1:], vals[:-1], reduction="none", beta=1.0).mean(dim=1)
+        diff = torch.where(segs.same, diff, diff.new_zeros(()))
+        pair_seg = segs.seg[1:]
+        m = vals.shape[0]
+        total = vals.new_zeros(m).index_add_(0, pair_seg, diff)
+        npairs = vals.new_zeros(m).index_add_(0, pair_seg, segs.same.to(vals.dtype))
+        per_seg = total / npairs.clamp(min=1.0)
+        if self.pairs:
+            counted = segs.both_clips()
+            nxt = torch.cat([per_seg[1:], per_seg.new_zeros(1)])
+            per_inst = per_seg + nxt
+        else:
+            counted = segs.count > 0
+            per_inst = per_seg
+        n = counted.sum().to(vals.dtype)
+        return torch.where(counted, per_inst, per_inst.new_zeros(())).sum() / n.clamp(min=1.0)
+
+
+class ForegroundTemporalLoss(LossTerm):
+    """L_ft (beta = 2.5): an instance's mean motion should agree between the two clips.
+
+    Per instance present in both clips of a train pair: the mean relative offset over its cells
+    in each clip ``[S, 2]``, and the smooth L1 (beta 1) between the two means averaged over the
+    steps and coordinates; then averaged over those instances (0 when there is none).
+    """
+
+    needs_pair = True
+
+    def __init__(
+        self, weight: float = 2.5, name: str = "fg_temporal", task: str | None = None
+    ) -> None:
+        super().__init__(name, weight, task)
+
+    def forward(self, outputs: MotionNetOutput, batch: dict[str, Any]) -> torch.Tensor:
+        rel, inst = _stack_clips(self, outputs, batch, pairs=True)
+        segs = _Segments(inst)
+        vals = segs.sorted_values(rel)
+        m, k = vals.shape
+        inst_sorted = inst.permute(1, 0, 2, 3).reshape(-1)[segs.order] > 0
+        vals = torch.where(inst_sorted[:, None], vals, vals.new_zeros(()))
+        sums = vals.new_zeros(m, k).index_add_(0, segs.seg, vals)
+        means = sums / segs.count.clamp(min=1)[:, None].to(vals.dtype)
+        counted = segs.both_clips()
+        nxt = torch.cat([means[1:], means.new_zeros(1, k)])
+        per_inst = F.smooth_l1_loss(means, nxt, reduction="none", beta=1.0).mean(dim=1)
+        n = counted.sum().to(vals.dtype)
+        return torch.where(counted, per_inst, per_inst.new_zeros(())).sum() / n.clamp(min=1.0)
+
+
+def _one_hot_class(cat: torch.Tensor, non_empty: torch.Tensor) -> torch.Tensor:
+    """[B, H, W] float: 1 + class index of non-empty cells with a one-hot target, else 0."""
+    top, idx = cat.max(dim=1)
+    keep = non_empty.bool() & (top == 1.0)
+    return torch.where(keep, idx + 1, torch.zeros_like(idx)).to(cat.dtype)
+
+
+class BackgroundTemporalLoss(LossTerm):
+    """L_bt (gamma = 0.1): the predicted field should agree with itself across the ego motion.
+
+    The second clip of a pair is 0.05 s later: clip 1's cumulative displacement from its second
+    offset on (``cumsum(rel1[:, 1:])``) and clip 2's from its first (``cumsum(rel2[:, :-1])``)
+    cover the same 19 intervals. Clip 1's field is warped into clip 2's sensor frame with the
+    rigid motion between the two poses (``sensor_to_global``): each clip-2 cell centre is
+    mapped into clip 1's frame, clip 1's field sampled there (``mode`` "bilinear" or
+    "nearest", zeros outside the grid) and its vectors rotated into clip 2's frame (yaw, the
+    motion lives on the ground plane). Clip 1's one-hot class map is warped the same way by
+    nearest sampling. Compared: the cells non-empty in clip 2 whose one-hot class equals the
+    warped one (soft-labelled cells are left out). Value: the smooth L1 (beta 1), summed over
+    the two coordinates, averaged over those cells and the 19 steps, pooled over the batch
+    (0 when there is no such cell).
+
+    ``grid`` (a ``Grid`` or its fields; config: ``${data.grid}``) gives the cell size and the
+    crop, to turn cell indices into metres.
+    """
+
+    needs_pair = True
+
+    def __init__(
+        self,
+        grid: Grid | Mapping[str, Any] | None = None,
+        weight: float = 0.1,
+        mode: str = "bilinear",
+        name: str = "bg_temporal",
+        task: str | None = None,
+    ) -> None:
+        super().__init__(name, weight, task)
+        if mode not in ("bilinear", "nearest"):
+            raise ValueError(
+                f"loss term {name!r}: mode must be 'bilinear' or 'nearest', got {mode!r}"
+            )
+        self.mode = mode
+        if grid is None:
+            grid = Grid()
+        elif not isinstance(grid, Grid):
+            grid = Grid(**{k: v for k, v in dict(grid).items() if k != "_target_"})
+        self.grid = grid
+
+    def _sampling_grid(
+        self, pose1: torch.Tensor, pose2: torch.Tensor, h: int, w: int, dtype: torch.dtype
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``grid_sample`` grid [B, H, W, 2] into clip 1 and the 2x2 rotation clip 1 -> clip 2."""
+        g = self.grid
+        if (g.H, g.W) != (h, w):
+            raise ValueError(
+                f"loss term {self.name!r}: predictions are {h} x {w} cells but the grid "
+                f"{g.to_dict()} has {g.H} x {g.W}"
+            )
+        pose1 = pose1.to(torch.float64)
+        pose2 = pose2.to(torch.float64)
+        one_from_two = torch.linalg.solve(pose1, pose2)  # clip-2 sensor -> clip-1 sensor
+        centres_x, centres_y = g.cell_centres()
+        xs = torch.as_tensor(centres_x, dtype=torch.float64, device=pose1.device)
+        ys = torch.as_tensor(centres_y, dtype=torch.float64, device=pose1.device)
+        px, py = torch.meshgrid(xs, ys, indexing="ij")  # [H, W] metres, clip 2's frame
+        rot = one_from_two[:, :2, :2]
+        trans = one_from_two[:, :2, 3]
+        pts = torch.stack([px, py], dim=-1)  # [H, W, 2]
+        p1 = torch.einsum("bij,hwj->bhwi", rot, pts) + trans[:, None, None, :]
+        sx, sy = g.voxel_size[0], g.voxel_size[1]
+        ox = float(centres_x[0]) - 0.5 * sx  # lower edge of the grid along x, metres
+        oy = float(centres_y[0]) - 0.5 * sy
+        # align_corners=False: -1 and 1 are the outer edges of the first and last cell.
+        u = 2.0 * (p1[..., 0] - ox) / (sx * h) - 1.0  # along H
+        v = 2.0 * (p1[..., 1] - oy) / (sy * w) - 1.0  # along W
+        sample = torch.stack([v, u], dim=-1).to(dtype)  # grid_sample: (x = W, y = H)
+        two_from_one = rot.transpose(1, 2).to(dtype)  # R^-1 of a rotation is R^T
+        return sample, two_from_one
+
+    def forward(self, outputs: MotionNetOutput, batch: dict[str, Any]) -> torch.Tensor:
+        pair, pair_out = _pair_of(self, batch)
+        rel1 = outputs.relative_disp()
+        rel2 = pair_out.relative_disp()
+        b, s, _, h, w = rel1.shape
+        check_shape(self.name, "batch['pair']['outputs'].disp", rel2, (b, s, 2, h, w))
+        for key in ("sensor_to_global",):
+            check_shape(self.name, f"batch[{key!r}]", batch[key], (b, 4, 4))
+            check_shape(self.name, f"batch['pair'][{key!r}]", pair[key], (b, 4, 4))
+        cum1 = torch.cumsum(rel1[:, 1:], dim=1)  # [B, S-1, 2, H, W]
+        cum2 = torch.cumsum(rel2[:, :-1], dim=1)
+        sample, rot = self._sampling_grid(
+            batch["sensor_to_global"], pair["sensor_to_global"], h, w, rel1.dtype
+        )
+        warped = F.grid_sample(
+            cum1.reshape(b, (s - 1) * 2, h, w),
+            sample,
+            mode=self.mode,
+            padding_mode="zeros",
+            align_corners=False,
+        ).view(b, s - 1, 2, h, w)
+        warped = torch.einsum("bij,bsjhw->bsihw", rot, warped)
+        cls1 = _one_hot_class(batch["cat"].to(rel1.dtype), batch["non_empty"])
+        cls2 = _one_hot_class(pair["cat"].to(rel1.dtype), pair["non_empty"])
+        cls1_warped = F.grid_sample(
+            cls1[:, None], sample, mode="nearest", padding_mode="zeros", align_corners=False
+        )[:, 0]
+        mask = (cls2 > 0) & (cls1_warped == cls2)
+        err = F.smooth_l1_loss(warped, cum2, reduction="none", beta=1.0).sum(dim=2)
+        total = torch.where(mask[:, None], err, err.new_zeros(())).sum()
+        n = mask.sum().to(err.dtype) * (s - 1)
+        return total / n.clamp(min=1.0)

@@ -1,0 +1,1 @@
+"""Tests of motionnet_pl.optim."""

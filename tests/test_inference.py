@@ -1,0 +1,159 @@
+"""BatchNorm folding and the fast inference path (motionnet_pl.inference)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torch import nn
+
+from motionnet_pl.inference import (
+    compile_for_inference,
+    count_batchnorm,
+    fold_batchnorm,
+    fold_conv_bn,
+)
+from motionnet_pl.metrics import MotionNetMetrics
+from motionnet_pl.models.official import build_official_architecture
+from motionnet_pl.postprocess import suppress_jitter
+
+# bf16 tolerance on every output: 2 % of the largest eager magnitude of that output.
+BF16_REL_TOL = 0.02
+
+
+def _random_bn_model(seed: int = 0) -> nn.Module:
+    """The release network with random BatchNorm statistics and affines (so folding matters)."""
+    torch.manual_seed(seed)
+    model = build_official_architecture()
+    for m in model.modules():
+        if isinstance(m, nn.modules.batchnorm._BatchNorm):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.1, 0.1)
+    return model.eval()
+
+
+def _bev(batch: int = 1, size: int = 32, seed: int = 1) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(seed)
+    return (torch.rand(batch, 5, 13, size, size, generator=gen) < 0.05).float()
+
+
+def test_fold_conv_bn_hand_computed():
+    conv = nn.Conv2d(1, 1, 1)
+    bn = nn.BatchNorm2d(1, eps=1.0).eval()
+    with torch.no_grad():
+        conv.weight.fill_(2.0)
+        conv.bias.fill_(1.0)
+        bn.running_mean.fill_(1.0)
+        bn.running_var.fill_(3.0)  # sqrt(3 + eps) = 2
+        bn.weight.fill_(4.0)  # scale = 4 / 2 = 2
+        bn.bias.fill_(0.5)
+    fused = fold_conv_bn(conv, bn)
+    # w' = 2 * 2 = 4, b' = (1 - 1) * 2 + 0.5 = 0.5
+    assert fused.weight.item() == pytest.approx(4.0)
+    assert fused.bias.item() == pytest.approx(0.5)
+    x = torch.full((1, 1, 1, 1), 3.0)
+    # bn(conv(3)) = (7 - 1) / 2 * 4 + 0.5 = 12.5
+    assert fused(x).item() == pytest.approx(12.5)
+    assert bn(conv(x)).item() == pytest.approx(12.5)
+
+
+def test_fold_conv3d_without_bias():
+    conv = nn.Conv3d(2, 3, (3, 1, 1), bias=False)
+    bn = nn.BatchNorm3d(3).eval()
+    with torch.no_grad():
+        bn.running_mean.copy_(torch.tensor([0.5, -1.0, 2.0]))
+        bn.running_var.copy_(torch.tensor([4.0, 1.0, 0.25]))
+    fused = fold_conv_bn(conv, bn)
+    x = torch.randn(1, 2, 5, 4, 4)
+    torch.testing.assert_close(fused(x), bn(conv(x)), atol=1e-5, rtol=0)
+
+
+def test_fold_rejects_mismatched_pair():
+    with pytest.raises(TypeError, match="Conv2d \\+ BatchNorm2d"):
+        fold_conv_bn(nn.Conv2d(1, 2, 1), nn.BatchNorm3d(2))
+    with pytest.raises(ValueError, match="3 features"):
+        fold_conv_bn(nn.Conv2d(1, 2, 1), nn.BatchNorm2d(3))
+
+
+def test_fold_batchnorm_network_equal_and_original_untouched():
+    model = _random_bn_model()
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    folded = fold_batchnorm(model)
+    # 2 stem + 4 x 2 encoder + 2 temporal + 4 x 2 decoder + 3 heads = 23 BatchNorms
+    assert count_batchnorm(model) == 23
+    assert count_batchnorm(folded) == 0
+    bev = _bev(batch=2)
+    with torch.no_grad():
+        want, got = model(bev), folded(bev)
+    for name in ("disp", "cls", "state"):
+        torch.testing.assert_close(getattr(got, name), getattr(want, name), atol=1e-5, rtol=0)
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, before[k]), k
+
+
+def test_fp32_fast_path_matches_eager():
+    model = _random_bn_model()
+    bev = _bev()
+    with torch.no_grad():
+        want = model(bev)
+    fast = compile_for_inference(model, precision="fp32", compile=False)
+    got = fast(bev)
+    assert got.disp.dtype == torch.float32 and got.disp.shape == (1, 20, 2, 32, 32)
+    assert (got.disp - want.disp).abs().max().item() <= 1e-4
+    for name in ("cls", "state"):
+        assert (getattr(got, name) - getattr(want, name)).abs().max().item() <= 1e-4
+
+
+def test_bf16_fast_path_within_tolerance_and_metrics():
+    model = _random_bn_model()
+    bev = _bev(batch=2)
+    with torch.no_grad():
+        want = model(bev)
+    got = compile_for_inference(model, precision="bf16", compile=False)(bev)
+    for name in ("disp", "cls", "state"):
+        w, g = getattr(want, name), getattr(got, name)
+        assert g.dtype == torch.float32
+        assert (g - w).abs().max().item() <= BF16_REL_TOL * w.abs().max().item(), name
+    agree = (got.cls.argmax(1) == want.cls.argmax(1)).float().mean().item()
+    assert agree >= 0.99
+
+    # Metrics on a synthetic target: the eager prediction scaled up so motion survives jitter
+    # suppression, plus a fixed perturbation; bf16 must change them by <= 1 % relative.
+    gen = torch.Generator().manual_seed(3)
+    b, _, h, w = want.cls.shape
+    target = torch.randn(b, 20, 2, h, w, generator=gen).cumsum(1) * 0.3
+    labels = torch.randint(0, 5, (b, h, w), generator=gen)
+    cat = nn.functional.one_hot(labels, 5).permute(0, 3, 1, 2).float()
+    valid = torch.ones(b, 20, h, w, dtype=torch.bool)
+    non_empty = torch.ones(b, h, w, dtype=torch.bool)
+
+    def results(out):
+        metric = MotionNetMetrics(border=2)
+        disp = suppress_jitter(out.absolute_disp() * 20.0, out.cls, None, use_class=False)
+        metric.update(disp, out.cls, target, valid, cat, non_empty)
+        return {k: float(v) for k, v in metric.compute().items()}
+
+    r_eager, r_bf16 = results(want), results(got)
+    for key, value in r_eager.items():
+        if math.isfinite(value) and value != 0:
+            assert abs(r_bf16[key] - value) <= 0.01 * abs(value), (key, value, r_bf16[key])
+
+
+def test_compile_for_inference_rejects_bad_precision():
+    with pytest.raises(ValueError, match="precision"):
+        compile_for_inference(nn.Conv2d(1, 1, 1), precision="fp16")
+
+
+@pytest.mark.slow
+def test_compiled_fast_path_matches_eager():
+    model = _random_bn_model()
+    bev = _bev()
+    with torch.no_grad():
+        want = model(bev)
+    got = compile_for_inference(model, precision="fp32", compile=True)(bev)
+    assert (got.disp - want.disp).abs().max().item() <= 1e-4
+    got16 = compile_for_inference(model, precision="bf16", compile=True)(bev)
+    assert (got16.disp - want.disp).abs().max().item() <= BF16_REL_TOL * want.disp.abs().max()

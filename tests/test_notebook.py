@@ -1,0 +1,57 @@
+"""The walk-through notebook runs top to bottom (nbclient) on the smoke data of the sweep test."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import nbformat
+import pytest
+
+from tests.test_tracking import sweep  # noqa: F401 - the shared smoke multirun (fixture)
+
+NOTEBOOKS = __import__("pathlib").Path(__file__).resolve().parents[1] / "notebooks"
+
+
+def test_the_committed_notebook_is_what_the_generator_writes(tmp_path):
+    sys.path.insert(0, str(NOTEBOOKS))
+    try:
+        import make_walkthrough
+    finally:
+        sys.path.remove(str(NOTEBOOKS))
+    built = make_walkthrough.build()
+    committed = nbformat.read(NOTEBOOKS / "walkthrough.ipynb", as_version=4)
+    nbformat.validate(committed)
+    assert [c.source for c in committed.cells] == [c.source for c in built.cells]
+
+
+@pytest.fixture
+def venv_kernel(tmp_path, monkeypatch) -> str:
+    """A kernelspec running this interpreter (the venv's ipykernel), found via JUPYTER_PATH."""
+    spec = tmp_path / "jupyter" / "kernels" / "motionnet-test"
+    spec.mkdir(parents=True)
+    argv = [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"]
+    (spec / "kernel.json").write_text(
+        json.dumps({"argv": argv, "display_name": "motionnet", "language": "python"})
+    )
+    monkeypatch.setenv("JUPYTER_PATH", str(tmp_path / "jupyter"))
+    return "motionnet-test"
+
+
+def test_the_walkthrough_runs_top_to_bottom(sweep, venv_kernel, tmp_path, monkeypatch):  # noqa: F811
+    from nbclient import NotebookClient
+
+    home = sweep[0]
+    monkeypatch.setenv("MOTIONNET_HOME", str(home))
+    monkeypatch.setenv("MOTIONNET_TRAIN_STEPS", "2")
+    nb = nbformat.read(NOTEBOOKS / "walkthrough.ipynb", as_version=4)
+    NotebookClient(
+        nb, timeout=300, kernel_name=venv_kernel, resources={"metadata": {"path": str(tmp_path)}}
+    ).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert not [o for o in outputs if o.output_type == "error"]
+    images = [o for o in outputs if "image/png" in o.get("data", {})]
+    assert len(images) >= 3  # input frames, prediction figure, report chart
+    text = "".join(o.get("data", {}).get("text/markdown", "") for o in outputs)
+    assert "| seed=1 |" in text and "| seed=2 |" in text
+    assert (home / "walkthrough_report" / "report.md").is_file()
