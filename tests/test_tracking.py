@@ -71,7 +71,7 @@ def test_a_multirun_is_one_parent_with_two_tagged_children(sweep):
     for child, seed in zip(children, ("1", "2"), strict=True):
         tags = child.data.tags
         assert tags["experiment"] == "smoke"
-        assert tags["table"] == "table1"
+        assert tags["table"] == "none"  # a sweep outside the paper tables
         assert tags["row"] == f"seed={seed}"
         assert tags["overrides"] == f"experiment=smoke seed={seed}"
         assert tags["git_commit"] == git_commit()

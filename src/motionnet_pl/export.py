@@ -118,9 +118,7 @@ def check_export(
         diffs[name] = float(np.abs(got[name] - eager[name].numpy()).max())
     bad = {k: v for k, v in diffs.items() if not v <= atol}
     if bad:
-        raise RuntimeError(
-            f"{path}: exported {fmt} differs from eager by more than {atol}: {bad}"
-        )
+        raise RuntimeError(f"{path}: exported {fmt} differs from eager by more than {atol}: {bad}")
     return diffs
 
 

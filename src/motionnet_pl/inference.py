@@ -104,9 +104,7 @@ def to_channels_last(model: nn.Module) -> nn.Module:
         if isinstance(module, nn.Conv2d):
             module.weight.data = module.weight.data.contiguous(memory_format=torch.channels_last)
         elif isinstance(module, nn.Conv3d):
-            module.weight.data = module.weight.data.contiguous(
-                memory_format=torch.channels_last_3d
-            )
+            module.weight.data = module.weight.data.contiguous(memory_format=torch.channels_last_3d)
     return model
 
 

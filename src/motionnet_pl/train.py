@@ -60,8 +60,9 @@ def build_logger(cfg: DictConfig, run_id: str | None = None):
         cfg.logger.get("experiment_name"),
         cfg.logger.get("artifact_location"),
     )
-    # Tags: experiment, table, row, git commit, overrides, and the sweep's parent run.
-    tags = {**(cfg.logger.get("tags") or {}), **job_tags(cfg)}
+    # Tags: experiment, table, row, git commit, overrides, and the sweep's parent run; tags the
+    # config sets itself (a table's row files) win over the derived ones.
+    tags = {**job_tags(cfg), **(cfg.logger.get("tags") or {})}
     return instantiate(cfg.logger, tags=tags, tracking_uri=uri, run_id=run_id)
 
 

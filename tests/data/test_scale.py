@@ -200,3 +200,16 @@ def test_mlflow_artifacts_go_to_a_file_uri_artifact_location(tmp_path):
     assert logger.experiment.get_run(logger.run_id).info.artifact_uri == (
         f"{store.as_uri()}/{logger.run_id}/artifacts"
     )
+
+
+def test_load_cache_reads_a_file_uri_cache_and_checks_its_config(tmp_path):
+    from motionnet_pl.data.preprocess import load_cache
+
+    small_cache(tmp_path)
+    uri = tmp_path.as_uri()
+    manifest = load_cache(uri)
+    assert manifest["fingerprint"] == load_cache(tmp_path)["fingerprint"]
+    frames = manifest["config"]["num_frames"]
+    assert load_cache(uri, {"num_frames": frames})["splits"] == manifest["splits"]
+    with pytest.raises(CacheError, match=f"num_frames={frames}, requested {frames + 1}"):
+        load_cache(uri, {"num_frames": frames + 1})

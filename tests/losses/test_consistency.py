@@ -270,3 +270,16 @@ def test_terms_are_vectorised_and_differentiable_on_a_batch():
     )
     total.backward()
     assert torch.isfinite(rel1.grad).all() and rel1.grad.abs().sum() > 0
+
+
+def test_spatial_under_bf16_autocast_gives_the_fp32_value():
+    """bf16 mixed precision (trainer=bf16) feeds bf16 offsets; the segment sums stay fp32."""
+    disp = field()
+    inst = torch.zeros(1, 4, 4, dtype=torch.long)
+    inst[0, 0, 0] = inst[0, 0, 1] = 7
+    disp[0, :, 0, 0, 1] = 0.5  # one instance, two cells: 0.0625 as in the two-cell case
+    term = SpatialConsistencyLoss(pairs=False)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        value = term(out(disp.bfloat16()), {"instance": inst})
+    assert value.dtype == torch.float32
+    assert value.item() == pytest.approx(0.0625)

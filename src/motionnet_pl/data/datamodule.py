@@ -6,6 +6,7 @@ from pathlib import Path
 
 import lightning as L
 import torch
+from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 from torch.utils.data import DataLoader
 
 from motionnet_pl.data.dataset import ClipDataset, collate
@@ -184,9 +185,15 @@ class MotionNetDataModule(L.LightningDataModule):
         # Shuffling: an order fixed by (seed, epoch) and a position saved in checkpoints, so a
         # run resumed mid-epoch sees the batches an uninterrupted one would (fault.py).
         loader = ResumableDataLoader if shuffle else DataLoader
+        extra = {}
+        if not shuffle and torch.distributed.is_available() and torch.distributed.is_initialized():
+            # Evaluation under DDP: every clip exactly once over the ranks (Lightning's default
+            # sampler pads the split by repeating clips); the metrics gather uneven shards.
+            extra["sampler"] = UnrepeatedDistributedSampler(self.datasets[split], shuffle=False)
         return loader(
             self.datasets[split],
             batch_size=batch_size,
+            **extra,
             num_workers=self.num_workers,
             pin_memory=self.pin_memory,
             persistent_workers=self.persistent_workers,

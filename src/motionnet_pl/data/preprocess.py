@@ -567,7 +567,10 @@ def _run(tasks: list, job: _Job, reader: NuScenesReader, workers: int, progress:
 
 def load_cache(out: str | Path, expected_config: dict | None = None) -> dict:
     """The manifest of the cache at ``out``, checked against ``expected_config`` (the fields
-    given there must match; a full config means the same fingerprint)."""
+    given there must match; a full config means the same fingerprint). ``out`` may be an
+    fsspec URI (``file://``, ``s3://``...): such a cache is read in place, never written."""
+    if cache.is_uri(out):
+        return _check_expected(out, cache.read_manifest(out, verify=True), expected_config)
     out = Path(out)
     if not (out / cache.MANIFEST_NAME).is_file():
         root = "ROOT"
@@ -580,9 +583,11 @@ def load_cache(out: str | Path, expected_config: dict | None = None) -> dict:
         raise CacheError(
             f"no cache at {out}: run `motionnet-data preprocess --root {root} --out {out}`"
         )
-    manifest = cache.read_manifest(out)
-    if cache.fingerprint(manifest["config"]) != manifest["fingerprint"]:
-        raise CacheError(f"{out / cache.MANIFEST_NAME}: fingerprint does not match its config")
+    return _check_expected(out, cache.read_manifest(out, verify=True), expected_config)
+
+
+def _check_expected(out: str | Path, manifest: dict, expected_config: dict | None) -> dict:
+    """Refuse a cache whose config differs from ``expected_config`` in a field given there."""
     if expected_config is not None:
         have = manifest["config"]
         diffs = cache.config_differences(

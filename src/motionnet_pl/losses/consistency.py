@@ -141,7 +141,7 @@ class SpatialConsistencyLoss(LossTerm):
     def forward(self, outputs: MotionNetOutput, batch: dict[str, Any]) -> torch.Tensor:
         rel, inst = _stack_clips(self, outputs, batch, self.pairs)
         segs = _Segments(inst)
-        vals = segs.sorted_values(rel)
+        vals = segs.sorted_values(rel.float())  # fp32 sums, also under bf16 autocast
         diff = F.smooth_l1_loss(vals[1:], vals[:-1], reduction="none", beta=1.0).mean(dim=1)
         diff = torch.where(segs.same, diff, diff.new_zeros(()))
         pair_seg = segs.seg[1:]
@@ -178,7 +178,7 @@ class ForegroundTemporalLoss(LossTerm):
     def forward(self, outputs: MotionNetOutput, batch: dict[str, Any]) -> torch.Tensor:
         rel, inst = _stack_clips(self, outputs, batch, pairs=True)
         segs = _Segments(inst)
-        vals = segs.sorted_values(rel)
+        vals = segs.sorted_values(rel.float())  # fp32 sums, also under bf16 autocast
         m, k = vals.shape
         inst_sorted = inst.permute(1, 0, 2, 3).reshape(-1)[segs.order] > 0
         vals = torch.where(inst_sorted[:, None], vals, vals.new_zeros(()))

@@ -70,7 +70,7 @@ def write_table(results: dict[str, dict[str, float]], table_md: str, out_dir: Pa
 # ------------------------------------------------------------------ run structure and metadata
 PARENT_RUN_ENV = "MOTIONNET_MLFLOW_PARENT_RUN_ID"
 PARENT_RUN_FILE = "mlflow_parent_run_id.txt"  # in the sweep folder, for launchers in other hosts
-DEFAULT_TABLE = "table1"  # the paper table a run belongs to unless the config sets `table`
+DEFAULT_TABLE = "none"  # the paper table a run belongs to unless the config sets `table`
 
 
 def is_rank_zero() -> bool:
