@@ -159,9 +159,7 @@ def fit_and_test(
 
     results: dict[str, Any] = {}
     if cfg.get("train", True):
-        trainer.fit(
-            module, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=True
-        )
+        trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=True)
         results.update({k: float(v) for k, v in trainer.callback_metrics.items()})
     best = getattr(trainer.checkpoint_callback, "best_model_path", "") or None
     if best and logger is not None and trainer.is_global_zero:

@@ -7,6 +7,7 @@ pairs (30, 31), (40, 41). Val (history 25, stride 2): 24 <= s <= 50 -> 30, 40, 5
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
@@ -62,9 +63,18 @@ def test_clip_indices_rule():
 
 def test_manifest_lists_clips_and_pairs(built):
     out, manifest = built
-    assert manifest["splits"]["train"] == {"clips": TRAIN_CLIPS, "pairs": TRAIN_PAIRS}
-    assert manifest["splits"]["val"] == {"clips": VAL_CLIPS, "pairs": []}
-    assert manifest["splits"]["test"] == {"clips": [], "pairs": []}
+    hashes = {s: v["sha256"] for s, v in manifest["splits"].items()}
+    lists = {s: {k: v[k] for k in ("clips", "pairs")} for s, v in manifest["splits"].items()}
+    assert lists["train"] == {"clips": TRAIN_CLIPS, "pairs": TRAIN_PAIRS}
+    assert lists["val"] == {"clips": VAL_CLIPS, "pairs": []}
+    assert lists["test"] == {"clips": [], "pairs": []}
+    # One hash per clip file: the keyframe clips and the second clips of the train pairs.
+    files = {"train": {c for p in TRAIN_PAIRS for c in p} | set(TRAIN_CLIPS), "val": set(VAL_CLIPS)}
+    assert set(hashes["train"]) == files["train"] and set(hashes["val"]) == files["val"]
+    for split, table in hashes.items():
+        for cid, digest in table.items():
+            path = cache.clip_path(out, split, cid)
+            assert digest == hashlib.sha256(path.read_bytes()).hexdigest()
     assert manifest["counts"]["train"] == {"scenes": 1, "clips": 2, "pairs": 2}
     assert manifest["counts"]["val"] == {"scenes": 1, "clips": 2, "pairs": 0}
     assert manifest["skipped"] == [] and manifest["counts"]["skipped"] == 0

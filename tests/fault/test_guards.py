@@ -190,3 +190,29 @@ def test_a_checkpoint_write_that_dies_leaves_the_previous_file_whole(tmp_path, m
     cb._save_checkpoint(Good(), str(target))
     assert target.read_bytes() == b"new"
     assert [p.name for p in tmp_path.iterdir()] == ["last.ckpt"]  # no temp file left
+
+
+def test_a_clip_edited_after_the_manifest_is_named_or_skipped(tmp_path):
+    """A well-formed edit (same shapes, finite values) is caught by the manifest's sha256."""
+    from motionnet_pl.data import cache as cache_mod
+    from motionnet_pl.data.dataset import ClipDataset
+    from motionnet_pl.data.grid import Grid
+    from motionnet_pl.data.preprocess import preprocess
+    from motionnet_pl.data.synth import generate_dataset
+
+    root = tmp_path / "world"
+    generate_dataset(root, num_scenes=1, seed=0, duration_s=3.5, progress=False, splits=(1, 0, 0))
+    out = tmp_path / "cache"
+    preprocess(root, out, grid=Grid(x_range=(-4, 4), y_range=(-4, 4)), progress=False)
+    ds = ClipDataset(out, "train")
+    cid = ds.items[0]
+    path = cache_mod.clip_path(out, "train", cid)
+    clip = cache_mod.read_clip(path)
+    clip["disp"] = clip["disp"] + 1.0  # still valid: same shape, finite
+    cache_mod.write_clip(path, clip)
+    with pytest.raises(CacheError, match="changed after the manifest") as err:
+        ds[0]
+    assert cid in str(err.value)
+    skipping = ClipDataset(out, "train", on_bad_clip="skip")
+    item = skipping[0]
+    assert item["clip_id"] != cid and cid in skipping.bad_clips

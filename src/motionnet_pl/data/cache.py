@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import io
 import json
 import os
 import re
@@ -258,16 +259,24 @@ def read_clip(
     future_steps: int | None = None,
     input_shape: tuple[int, ...] | None = None,
     require: tuple[str, ...] = (),
+    sha256: str | None = None,
 ) -> dict[str, np.ndarray]:
     """Read and validate one clip file; ``shape`` (T, Z, H, W) and ``future_steps`` from the
     manifest, when given, must match, and so must ``input_shape`` (the input grid's T, Z, H, W);
-    the ``OPTIONAL_SCHEMA`` keys in ``require`` must be present. Raises ``CacheError`` naming
-    the file (and the field)."""
+    the ``OPTIONAL_SCHEMA`` keys in ``require`` must be present; ``sha256`` (the manifest's
+    hash of the file) must match the file's bytes. Raises ``CacheError`` naming the file (and
+    the field)."""
     path = path if is_uri(path) else Path(path)
     if not _is_file(path):
         raise CacheError(f"{path}: cache file is missing")
     try:
-        with _open(path) as f, np.load(f, allow_pickle=False) as npz:
+        with _open(path) as f:
+            data = f.read()
+    except OSError as e:
+        raise CacheError(f"{path}: cache file cannot be read ({e})") from e
+    buffer = io.BytesIO(data)
+    try:
+        with np.load(buffer, allow_pickle=False) as npz:
             # Reading every member here surfaces truncation and CRC errors now, not later.
             arrays = {key: npz[key] for key in npz.files}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
@@ -288,8 +297,21 @@ def read_clip(
             raise CacheError(
                 f"{path}: field 'input_shape' is {have}, expected {tuple(input_shape)} (T, Z, H, W)"
             )
+    # Last, so that a malformed file gets the more specific message above.
+    if sha256 is not None and hashlib.sha256(data).hexdigest() != sha256:
+        raise CacheError(
+            f"{path}: cache file was changed after the manifest was written (sha256 differs "
+            "from the manifest's); rebuild it with `motionnet-data preprocess`"
+        )
     keys = list(CLIP_SCHEMA) + [k for k in OPTIONAL_SCHEMA if k in arrays]
     return {key: arrays[key] for key in keys}
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex sha256 of a cache file's bytes (the manifest keeps one per clip)."""
+    path = path if is_uri(path) else Path(path)
+    with _open(path) as f:
+        return hashlib.sha256(f.read()).hexdigest()
 
 
 def is_valid_clip(

@@ -77,6 +77,8 @@ class ClipDataset(Dataset):
                 f"cache at {self.cache_dir} has no split {split!r} (splits: {sorted(splits)})"
             )
         self.split = split
+        # Manifests written before per-clip hashes have none: those clips are not hash-checked.
+        self._hashes: dict[str, str] = dict(splits[split].get("sha256", {}))
         self.pairs = pairs
         self.dtype = dtype
         cfg = self.manifest["config"]
@@ -109,7 +111,12 @@ class ClipDataset(Dataset):
         """The item dict of one clip (see the module docstring)."""
         path = cache.clip_path(self.cache_dir, self.split, clip_id)
         arrays = cache.read_clip(
-            path, self.shape, self.future_steps, self.input_shape, self._require
+            path,
+            self.shape,
+            self.future_steps,
+            self.input_shape,
+            self._require,
+            sha256=self._hashes.get(clip_id),
         )
         if self.points:
             # Coordinates stay float32 whatever ``dtype``: float16 would blur them by ~2 cm.

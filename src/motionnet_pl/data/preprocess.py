@@ -294,6 +294,7 @@ def _process_scene(task: tuple[str, str]) -> dict:
     reader: NuScenesReader = _WORKER["reader"]
     st = job.settings
     res = {"split": split, "scene": name, "clips": [], "pairs": [], "skipped": []}
+    res["sha256"] = {}  # clip id -> hash of its file, so later edits are detected on read
     res.update(written=0, reused=0, timings={})
     pair = split == "train" and job.train_pairs
     history = job.history[split]
@@ -342,6 +343,8 @@ def _process_scene(task: tuple[str, str]) -> dict:
                 continue
             res["written"] += 1
             ok.append(cid)
+        for cid in ok:
+            res["sha256"][cid] = cache.file_sha256(cache.clip_path(job.out, split, cid))
         if ok and ok[0] == clip_id(name, s):
             res["clips"].append(ok[0])
         if pair and len(ok) == 2:
@@ -508,10 +511,11 @@ def preprocess(
 
     order = {t: i for i, t in enumerate(tasks)}
     results.sort(key=lambda r: order[(r["split"], r["scene"])])
-    manifest_splits = {s: {"clips": [], "pairs": []} for s in split_scenes}
+    manifest_splits = {s: {"clips": [], "pairs": [], "sha256": {}} for s in split_scenes}
     for r in results:
         manifest_splits[r["split"]]["clips"] += r["clips"]
         manifest_splits[r["split"]]["pairs"] += r["pairs"]
+        manifest_splits[r["split"]]["sha256"].update(r.get("sha256", {}))
         skipped += r["skipped"]
     counts = {
         s: {

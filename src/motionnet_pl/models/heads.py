@@ -75,6 +75,4 @@ class MotionNetHeads(nn.Module):
             batch, _, height, width = feat.shape
             state = feat.new_zeros(batch, self.num_states, height, width)
             state[:, 1:] = _CONSTANT_LOGIT_MARGIN
-        return MotionNetOutput(
-            disp=disp, cls=self.cls(feat), state=state, relative=self.relative
-        )
+        return MotionNetOutput(disp=disp, cls=self.cls(feat), state=state, relative=self.relative)
