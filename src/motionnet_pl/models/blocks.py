@@ -120,3 +120,21 @@ class DecoderLevel(nn.Module):
     def forward(self, deep: torch.Tensor, lateral: torch.Tensor) -> torch.Tensor:
         up = F.interpolate(deep, scale_factor=2.0, mode="nearest")
         return self.convs(torch.cat((up, lateral), dim=1))
+
+
+def check_bev_input(
+    name: str, bev: torch.Tensor, num_frames: int, in_channels: int, stride: int
+) -> None:
+    """Refuse a ``bev`` that is not ``[B, num_frames, in_channels, H, W]`` with H, W divisible
+    by ``stride`` (the backbone's total downsampling), naming the backbone and the shape."""
+    if (
+        bev.dim() != 5
+        or bev.shape[1] != num_frames
+        or bev.shape[2] != in_channels
+        or bev.shape[3] % stride
+        or bev.shape[4] % stride
+    ):
+        raise ValueError(
+            f"{name} expects bev [B, T={num_frames}, Z={in_channels}, H, W] with H and W "
+            f"divisible by {stride}, got {list(bev.shape)}"
+        )

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from motionnet_pl.models.blocks import ConvBnReLU2d, conv_stack, per_frame
+from motionnet_pl.models.blocks import ConvBnReLU2d, check_bev_input, conv_stack, per_frame
 
 
 class ConvLSTM(nn.Module):
@@ -112,18 +112,7 @@ class ConvLSTMEncoderDecoder(nn.Module):
     def forward(self, bev: torch.Tensor) -> torch.Tensor:
         """``bev [B, T, Z, H, W]`` (oldest frame first) -> features ``[B, C, H, W]``."""
         stride = 2 ** (len(self.channels) - 1)
-        if (
-            bev.dim() != 5
-            or bev.shape[1] != self.num_frames
-            or bev.shape[2] != self.in_channels
-            or bev.shape[3] % stride
-            or bev.shape[4] % stride
-        ):
-            raise ValueError(
-                f"ConvLSTMEncoderDecoder expects bev [B, T={self.num_frames}, "
-                f"Z={self.in_channels}, H, W] with H and W divisible by {stride}, "
-                f"got {list(bev.shape)}"
-            )
+        check_bev_input("ConvLSTMEncoderDecoder", bev, self.num_frames, self.in_channels, stride)
         x = per_frame(self.stem, bev)
         skips = [self.encoder[0](x)]
         for down, lstm in zip(self.down, self.encoder[1:], strict=True):

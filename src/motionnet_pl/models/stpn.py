@@ -27,6 +27,7 @@ from torch import nn
 from motionnet_pl.models.blocks import (
     DecoderLevel,
     EncoderLevel,
+    check_bev_input,
     conv_stack,
     per_frame,
     temporal_max_pool,
@@ -189,15 +190,4 @@ class STPN(nn.Module):
         return y
 
     def _check_input(self, bev: torch.Tensor) -> None:
-        stride = 2 ** len(self.encoder)
-        if (
-            bev.dim() != 5
-            or bev.shape[1] != self.num_frames
-            or bev.shape[2] != self.in_channels
-            or bev.shape[3] % stride
-            or bev.shape[4] % stride
-        ):
-            raise ValueError(
-                f"STPN expects bev [B, T={self.num_frames}, Z={self.in_channels}, H, W] with H "
-                f"and W divisible by {stride}, got {list(bev.shape)}"
-            )
+        check_bev_input("STPN", bev, self.num_frames, self.in_channels, 2 ** len(self.encoder))

@@ -22,6 +22,7 @@ import numpy as np
 
 from motionnet_pl.data.classes import NUSCENES_CATEGORIES
 from motionnet_pl.data.geometry import yaw_to_quat
+from motionnet_pl.data.nuscenes import TABLES
 from motionnet_pl.data.synth.lidar import LidarSpec, Prisms, agent_prisms, cast_sweep, static_prisms
 from motionnet_pl.data.synth.world import (
     ATTR_CYCLE,
@@ -33,21 +34,6 @@ from motionnet_pl.data.synth.world import (
     simulate_scene,
 )
 
-TABLES = (
-    "attribute",
-    "calibrated_sensor",
-    "category",
-    "ego_pose",
-    "instance",
-    "log",
-    "map",
-    "sample",
-    "sample_annotation",
-    "sample_data",
-    "scene",
-    "sensor",
-    "visibility",
-)
 CHANNEL = "LIDAR_TOP"
 # LIDAR_TOP in the ego frame, as on the nuScenes cars: x right, y forward (about -90 deg yaw).
 LIDAR_TRANSLATION = (0.943713, 0.0, 1.84023)
