@@ -283,3 +283,14 @@ def test_spatial_under_bf16_autocast_gives_the_fp32_value():
         value = term(out(disp.bfloat16()), {"instance": inst})
     assert value.dtype == torch.float32
     assert value.item() == pytest.approx(0.0625)
+
+
+def test_spatial_and_foreground_are_zero_without_any_instance():
+    """Only instance cells enter the segment tables; with none at all both terms give 0."""
+    disp = field().requires_grad_(True)
+    none = torch.zeros(1, 4, 4, dtype=torch.long)
+    batch = {"instance": none, "pair": {"instance": none, "outputs": out(disp)}}
+    for term in (SpatialConsistencyLoss(), ForegroundTemporalLoss()):
+        value = term(out(disp), batch)
+        value.backward()
+        assert value.item() == 0.0

@@ -44,29 +44,39 @@ class _Segments:
     clip's cells in raster order (``h * W + w``, the authors' "adjacent in index"). A segment is
     one (b, instance, clip) run of that order.
 
-    Attributes (M = B * C * H * W; segment tables have M rows, rows past the last segment are
-    empty):
+    Only the cells of real instances (id > 0) are kept. Attributes (M = the number of such
+    cells; segment tables have M rows, rows past the last segment are empty):
         order:   [M] flat (b, c, h, w) index of each sorted position.
         seg:     [M] segment id of each sorted position.
         same:    [M - 1] True where sorted positions k and k + 1 are in the same segment of a
                  real instance (the index-adjacent pairs).
-        count:   [M] number of cells per segment (0 for background runs and unused rows).
+        count:   [M] number of cells per segment (0 for unused rows).
         clip:    [M] clip index of each segment.
         group:   [M] (b, instance) group id of each segment.
     """
 
     def __init__(self, instance: torch.Tensor) -> None:
         c, b, h, w = instance.shape
-        inst = instance.permute(1, 0, 2, 3).reshape(-1).long()  # (b, c, h, w) order
-        device = inst.device
+        flat = instance.permute(1, 0, 2, 3).reshape(-1).long()  # (b, c, h, w) order
+        device = flat.device
+        # Only instance cells take part: background cells are most of the grid, and sorting and
+        # gathering them cost most of the term's time. (One sync: the number of such cells.)
+        cells = torch.nonzero(flat > 0).squeeze(1)
+        inst = flat[cells]
         m = inst.numel()
-        sample = torch.arange(b, device=device).repeat_interleave(c * h * w)
-        clip = torch.arange(c, device=device).repeat_interleave(h * w).repeat(b)
-        # (sample, instance) as one int64 key; the bound stays a tensor (no host sync).
-        key = sample * (inst.max().clamp(min=0) + 1) + inst.clamp(min=0)
+        self.empty = m == 0
+        sample = torch.div(cells, c * h * w, rounding_mode="floor")
+        if self.empty:  # no instance anywhere: empty tables, the terms give 0
+            e = torch.zeros(0, dtype=torch.long, device=device)
+            self.order = self.seg = self.count = self.clip = self.group = e
+            self.same = torch.zeros(0, dtype=torch.bool, device=device)
+            return
+        # (sample, instance) as one int64 key; the bound stays a tensor.
+        key = sample * (inst.max() + 1) + inst
         key_sorted, order = torch.sort(key, stable=True)
-        clip_sorted = clip[order]
-        inst_sorted = inst[order]
+        order = cells[order]
+        clip_sorted = torch.div(order, h * w, rounding_mode="floor") % c
+        inst_sorted = flat[order]
         new_group = key_sorted[1:] != key_sorted[:-1]
         new_seg = new_group | (clip_sorted[1:] != clip_sorted[:-1])
         zero = torch.zeros(1, dtype=torch.long, device=device)
