@@ -264,5 +264,10 @@ def test_table1_multirun_gives_one_tagged_mlflow_run_per_row(home):  # noqa: F81
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     _, runs = mlflow_runs(home, "motionnet-paper-table1")
-    rows = {r.data.tags.get("row") for r in runs if r.data.tags.get("table") == "1"}
-    assert len(rows) == len(TABLE1)
+    # The sweep's parent run (tag sweep=parent) groups the rows; it is no row itself.
+    parents = [r for r in runs if r.data.tags.get("sweep") == "parent"]
+    children = [r for r in runs if r.data.tags.get("sweep") != "parent"]
+    assert len(parents) == 1
+    assert {r.data.tags.get("mlflow.parentRunId") for r in children} == {parents[0].info.run_id}
+    rows = {r.data.tags.get("row") for r in children if r.data.tags.get("table") == "1"}
+    assert len(rows) == len(children) == len(TABLE1)
