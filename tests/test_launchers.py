@@ -12,22 +12,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
-from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 
-from motionnet_pl.train import CONF_DIR
+from tests.helpers import compose_train
 
 BIN = Path(sys.executable).parent
-
-
-def compose_train(*overrides: str):
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose("train", overrides=list(overrides), return_hydra_config=True)
-    HydraConfig.instance().set_config(cfg)  # resolves the hydra: interpolations (sweep dir)
-    return cfg
 
 
 @pytest.fixture

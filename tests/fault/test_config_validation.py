@@ -3,20 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
-from hydra.core.hydra_config import HydraConfig
 
 from motionnet_pl.schema import ConfigError, validate_config
-from motionnet_pl.train import CONF_DIR
-
-
-def _compose(*overrides: str):
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose("train", overrides=list(overrides), return_hydra_config=True)
-    HydraConfig.instance().set_config(cfg)
-    return cfg
+from tests.helpers import compose_train
 
 
 @pytest.mark.parametrize(
@@ -24,7 +13,7 @@ def _compose(*overrides: str):
     [[], ["experiment=smoke"], ["experiment=default"], ["model=static"], ["data=nuscenes"]],
 )
 def test_shipped_configs_pass(overrides):
-    validate_config(_compose(*overrides))
+    validate_config(compose_train(*overrides))
 
 
 @pytest.mark.parametrize(
@@ -66,7 +55,7 @@ def test_shipped_configs_pass(overrides):
 )
 def test_bad_values_are_refused_with_the_key_path(override, expected):
     with pytest.raises(ConfigError) as err:
-        validate_config(_compose("experiment=smoke", override))
+        validate_config(compose_train("experiment=smoke", override))
     assert expected in str(err.value)
 
 

@@ -5,9 +5,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
-from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
@@ -24,7 +21,7 @@ from motionnet_pl.models.temporal import (
     temporal_shift,
     temporal_window_max,
 )
-from motionnet_pl.train import CONF_DIR
+from tests.helpers import compose_train
 from tests.test_module import tiny_batch
 
 DEFAULT_PARAMS = 7_946_895
@@ -222,12 +219,6 @@ def test_impossible_settings_are_refused():
 
 
 # ------------------------------------------------------------------------------------- configs
-def _compose(*overrides: str):
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose("train", overrides=list(overrides), return_hydra_config=True)
-    HydraConfig.instance().set_config(cfg)
-    return cfg
 
 
 @pytest.mark.parametrize(
@@ -243,7 +234,7 @@ def _compose(*overrides: str):
     ],
 )
 def test_backbone_configs_build_their_variant(backbone, fusion, cls):
-    cfg = _compose(f"model/backbone={backbone}", "data.num_frames=4")
+    cfg = compose_train(f"model/backbone={backbone}", "data.num_frames=4")
     with torch.device("meta"):
         stpn = instantiate(cfg.model).backbone
     assert stpn.fusion == fusion and stpn.num_frames == 4
@@ -253,7 +244,7 @@ def test_backbone_configs_build_their_variant(backbone, fusion, cls):
 
 
 def test_paper_table2_sweeps_frame_counts_and_tags_rows():
-    cfg = _compose("experiment=paper_table2", "data.num_frames=3")
+    cfg = compose_train("experiment=paper_table2", "data.num_frames=3")
     assert str(cfg.hydra.mode) == "RunMode.MULTIRUN"
     assert cfg.hydra.sweeper.params["data.num_frames"] == "2,3,4,5,6,7"
     tags = OmegaConf.to_container(cfg.logger.tags, resolve=True)
@@ -265,7 +256,7 @@ def test_paper_table2_sweeps_frame_counts_and_tags_rows():
 
 
 def test_paper_table5_sweeps_backbones_and_tags_rows():
-    cfg = _compose("experiment=paper_table5", "model/backbone=stpn_tsm")
+    cfg = compose_train("experiment=paper_table5", "model/backbone=stpn_tsm")
     rows = cfg.hydra.sweeper.params["model/backbone"].split(",")
     assert rows == ["stpn_early", "stpn", "stpn_late", "stpn_c3d", "stpn_s3d", "stpn_tsm"] + [
         "stpn_cs3d"
