@@ -6,6 +6,7 @@ defaults:
   - loss: base
   - optim: adam
   - trainer: default
+  - speed: default
   - logger: mlflow
   - paths: default
   - hydra: default

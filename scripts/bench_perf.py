@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import functools
 import json
 import os
 import platform
@@ -47,14 +48,12 @@ from motionnet_pl.data.grid import Grid  # noqa: E402
 from motionnet_pl.inference import (  # noqa: E402
     STAGES,
     StreamingPredictor,
-    bev_channels_last,
     compile_for_inference,
-    to_channels_last,
 )
 from motionnet_pl.models.heads import MotionNetHeads  # noqa: E402
 from motionnet_pl.models.motionnet import MotionNet  # noqa: E402
-from motionnet_pl.models.output import MotionNetOutput  # noqa: E402
 from motionnet_pl.models.stpn import STPN  # noqa: E402
+from motionnet_pl.module import MotionNetModule  # noqa: E402
 
 # The inductor compile-worker pool keeps CPUs busy after a compile returns, which skews the
 # timings that follow on a 2-core machine: compile in-process instead.
@@ -89,9 +88,14 @@ FAST = "all (fold + CL + compile + bf16)"
 TRAIN_CONFIGS: dict[str, dict] = {
     "eager fp32": dict(bf16=False, channels_last=False, compile=False),
     "bf16 autocast": dict(bf16=True, channels_last=False, compile=False),
+    "channels-last": dict(bf16=False, channels_last=True, compile=False),
+    "torch.compile": dict(bf16=False, channels_last=False, compile=True),
     "bf16 + channels-last": dict(bf16=True, channels_last=True, compile=False),
-    "bf16 + CL + compile (fast)": dict(bf16=True, channels_last=True, compile=True),
+    "bf16 + CL + compile (speed=fast)": dict(bf16=True, channels_last=True, compile=True),
 }
+# Compiling a training graph costs about a minute here: the base terms time these only.
+TRAIN_BASE = ("eager fp32", "bf16 autocast", "bf16 + channels-last",
+              "bf16 + CL + compile (speed=fast)")  # fmt: skip
 
 
 def log(msg: str) -> None:
@@ -192,34 +196,30 @@ def to_device(batch: dict, device: torch.device) -> dict:
     }
 
 
-def as_fp32(out: MotionNetOutput) -> MotionNetOutput:
-    return MotionNetOutput(disp=out.disp.float(), cls=out.cls.float(), state=out.state.float())
-
-
 def make_train_step(
     terms: list, device: torch.device, bf16: bool, channels_last: bool, compile: bool
 ) -> Callable[[dict], torch.Tensor]:
-    """A training step closure (forward of both clips when a term needs pairs, weighted loss
-    sum, backward, Adam) on a fresh network; autocast bf16 as Lightning's ``bf16-mixed``."""
-    net = build_net().train().to(device)
-    if channels_last:
-        to_channels_last(net)
-    opt = torch.optim.Adam(net.parameters(), lr=1.6e-3)
-    forward = torch.compile(net) if compile else net
-    needs_pair = any(getattr(t, "needs_pair", False) for t in terms)
-
-    def prep(bev: torch.Tensor) -> torch.Tensor:
-        return bev_channels_last(bev) if channels_last else bev
+    """A training step of ``MotionNetModule`` with the given speed switches (``speed.*`` of the
+    config) on a fresh network: forward of both clips when a term needs pairs, the weighted
+    loss sum (``compute_losses``), under bf16 autocast as Lightning's ``bf16-mixed`` runs
+    ``training_step``; then backward and Adam, as Lightning's automatic optimisation."""
+    module = MotionNetModule(
+        net=build_net().train(),
+        losses=terms,
+        optimizer=functools.partial(torch.optim.Adam, lr=1.6e-3),
+        channels_last=channels_last,
+        compile=compile,
+    ).to(device)
+    module.train()
+    opt = module.configure_optimizers()
 
     def step(batch: dict) -> torch.Tensor:
         opt.zero_grad(set_to_none=True)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            out = as_fp32(forward(prep(batch["bev"])))
-            if needs_pair:
-                batch["pair"]["outputs"] = as_fp32(forward(prep(batch["pair"]["bev"])))
-        # The loss terms in fp32 outside autocast: SpatialConsistencyLoss fails on bf16
-        # inputs under autocast (index_add_ of a float32 source into a bf16 tensor).
-        total = sum(t.weight * t(out, batch) for t in terms)
+            out = module(batch["bev"])
+            if module.needs_pair:
+                batch["pair"]["outputs"] = module(batch["pair"]["bev"])
+            total, _ = module.compute_losses(out, batch)
         total.backward()
         opt.step()
         return total.detach()
@@ -277,8 +277,8 @@ def measure_train(size: int, rounds: int, device: torch.device) -> dict:
         batch = to_device(random_batch(2, size, pair=kind == "all"), device)
         fns, first = {}, {}
         for name, cfg in TRAIN_CONFIGS.items():
-            if cfg["compile"] and kind != "all":
-                continue  # compiling a training graph takes minutes here: all terms only
+            if kind != "all" and name not in TRAIN_BASE:
+                continue
             log(f"train ({kind}): preparing {name}")
             step = make_train_step(terms, device, **cfg)
             t0 = time.perf_counter()
@@ -401,7 +401,7 @@ def measure_streaming(sweeps: int, half: float) -> dict | None:
     }
 
 
-def measure_scaling(sizes, frames, rounds: int, fast_config: str = NO_COMPILE) -> list[dict]:
+def measure_scaling(sizes, frames, rounds: int, fast_config: str = FAST) -> list[dict]:
     rows = []
     cases = [(s, 5) for s in sizes] + [(sizes[len(sizes) // 2], t) for t in frames if t != 5]
     for size, t in cases:
@@ -528,8 +528,10 @@ def render(args, results: dict, started: str, load_start: str) -> str:
         lines += [
             f"### Training step, batch 2, {args.size} x {args.size}, CPU",
             "",
-            "Forward (both clips of a pair when a term needs it), loss terms, backward, Adam. "
-            "bf16 autocast = Lightning's `precision=bf16-mixed` (`trainer=bf16`).",
+            "`MotionNetModule` with its speed switches: forward (both clips of a pair when a "
+            "term needs it), loss terms, backward, Adam. bf16 autocast = Lightning's "
+            "`precision=bf16-mixed` (`trainer=bf16`); channels-last and torch.compile = "
+            "`speed.channels_last`, `speed.compile`; all three = `speed=fast`.",
             "",
             train_table(results["train"]),
             "",
@@ -572,8 +574,7 @@ def render(args, results: dict, started: str, load_start: str) -> str:
             "",
             "Temporal kernels: those `STPN(num_frames=n)` derives for n frames. "
             '"fast" here is '
-            f"`{results['scaling'][0].get('fast_config', '')}` (compiling every case would "
-            "take minutes each on this shared CPU).",
+            f"`{results['scaling'][0].get('fast_config', '')}`, compiled for each case.",
             "",
             table(
                 ["grid", "frames", "temporal kernels", "eager fp32 ms", "fast ms", "speed-up"], rows

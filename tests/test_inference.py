@@ -4,18 +4,24 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
 
+from motionnet_pl.data.bev import occupancy
+from motionnet_pl.data.grid import Grid
 from motionnet_pl.inference import (
     compile_for_inference,
     count_batchnorm,
     fold_batchnorm,
     fold_conv_bn,
+    voxelise_frames,
 )
 from motionnet_pl.metrics import MotionNetMetrics
+from motionnet_pl.models.blocks import ConvBnReLU2d
 from motionnet_pl.models.official import build_official_architecture
+from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.postprocess import suppress_jitter
 
 # bf16 tolerance on every output: 2 % of the largest eager magnitude of that output.
@@ -157,3 +163,88 @@ def test_compiled_fast_path_matches_eager():
     assert (got.disp - want.disp).abs().max().item() <= 1e-4
     got16 = compile_for_inference(model, precision="bf16", compile=True)(bev)
     assert (got16.disp - want.disp).abs().max().item() <= BF16_REL_TOL * want.disp.abs().max()
+
+
+def test_postprocessed_equals_eager_suppression_and_argmax():
+    model = _random_bn_model()
+    bev = _bev(batch=2)
+    with torch.no_grad():
+        out = model(bev)
+    for pp in ({"use_class": True, "use_state": True, "min_norm": 0.2}, {"use_class": False}):
+        want = suppress_jitter(out.absolute_disp(), out.cls, out.state, **pp)
+        fast = compile_for_inference(model, precision="fp32", compile=False)
+        disp, cls, state = fast.postprocessed(**pp)(bev)
+        assert disp.shape == (2, 20, 2, 32, 32) and disp.dtype == torch.float32
+        assert (disp - want).abs().max().item() <= 1e-4
+        assert torch.equal(cls, out.cls.argmax(1)) and torch.equal(state, out.state.argmax(1))
+
+
+def test_fast_path_takes_uint8_channels_last_occupancy():
+    model = _random_bn_model()
+    bev = _bev()
+    fast = compile_for_inference(model, precision="fp32", compile=False)
+    occ = (bev > 0).to(torch.uint8).permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+    a, b = fast(bev), fast(occ)
+    for name in ("disp", "cls", "state"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+        assert getattr(a, name).is_contiguous()
+
+
+def test_voxelise_frames_equals_occupancy_of_each_frame():
+    grid = Grid(x_range=(-4.0, 4.0), y_range=(-4.0, 4.0))
+    rng = np.random.default_rng(0)
+    frames = [rng.uniform(-5, 5, (300, 4)).astype(np.float32) for _ in range(3)]
+    # Points on the crop bounds (strict: dropped), on cell edges, on the lowest height bin.
+    frames[0][:4, :3] = [[-4.0, 0.0, 0.0], [4.0, 0.0, 0.0], [0.25, 0.5, -2.9], [0.0, 0.0, 1.9]]
+    frames.append(np.zeros((0, 3), dtype=np.float32))  # an empty sweep
+    got = voxelise_frames(frames, grid)
+    assert got.shape == (4, 32, 32, 13) and got.dtype == np.uint8
+    want = np.stack([occupancy(f, grid) for f in frames])  # [T, Z, H, W]
+    np.testing.assert_array_equal(got.transpose(0, 3, 1, 2).astype(bool), want)
+    # By hand: x 0.3 -> cell floor(1.2) + 16 = 17, y -0.1 -> -1 + 16 = 15,
+    # z 0.5 -> floor(1.25) - floor(-7.5) = 1 + 8 = 9.
+    one = voxelise_frames([np.array([[0.3, -0.1, 0.5]], dtype=np.float32)], grid)
+    assert np.argwhere(one).tolist() == [[0, 17, 15, 9]]
+    with pytest.raises(ValueError, match="frame 0"):
+        voxelise_frames([np.zeros((3, 2))], grid)
+
+
+class _TinyNet(nn.Module):
+    """A small network with the MotionNet interface: frames stacked into channels, one
+    ConvBnReLU2d, 1x1 heads."""
+
+    def __init__(self, frames: int = 2, z: int = 3, steps: int = 2):
+        super().__init__()
+        self.body = ConvBnReLU2d(frames * z, 8)
+        self.motion = nn.Conv2d(8, 2 * steps, 1)
+        self.cls = nn.Conv2d(8, 5, 1)
+        self.state = nn.Conv2d(8, 2, 1)
+        self.steps = steps
+
+    def forward(self, bev):
+        feat = self.body(bev.flatten(1, 2))
+        disp = self.motion(feat).unflatten(1, (self.steps, 2))
+        return MotionNetOutput(disp=disp, cls=self.cls(feat), state=self.state(feat))
+
+
+def test_compiled_path_freezes_weights_into_fused_onednn_convs():
+    """With inductor on a CPU the weights are frozen: the BatchNorm-folded conv runs as one
+    oneDNN conv with its ReLU fused (``mkldnn::_convolution_pointwise``), and outputs stay
+    within 1e-4 of eager fp32."""
+    if not torch.backends.mkldnn.is_available():
+        pytest.skip("oneDNN not available")
+    torch.manual_seed(0)
+    net = _TinyNet().eval()
+    with torch.no_grad():
+        net.body.bn.running_mean.uniform_(-0.2, 0.2)
+        net.body.bn.running_var.uniform_(0.5, 2.0)
+    bev = (torch.rand(1, 2, 3, 16, 16) < 0.2).float()
+    with torch.no_grad():
+        want = net(bev)
+    fast = compile_for_inference(net, precision="fp32")
+    got = fast(bev)
+    assert (got.disp - want.disp).abs().max().item() <= 1e-4
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        fast(bev)
+    names = {e.name for e in prof.events()}
+    assert any("_convolution_pointwise" in n for n in names), sorted(names)

@@ -100,3 +100,87 @@ def test_training_steps_reduce_the_base_loss():
         opt.step()
         losses.append(total.item())
     assert losses[-1] < 0.7 * losses[0]
+
+
+def _module_pair(**speed) -> tuple[MotionNetModule, MotionNetModule]:
+    """Two modules with the same weights: plain, and with the given speed switches."""
+    torch.manual_seed(0)
+    plain = make_module([ClassificationLoss(), StateLoss(), MotionLoss()])
+    net = MotionNet(STPN(in_channels=13, num_frames=5), MotionNetHeads(in_channels=32))
+    net.load_state_dict(plain.net.state_dict())
+    fast = MotionNetModule(
+        net=net,
+        losses=[ClassificationLoss(), StateLoss(), MotionLoss()],
+        optimizer=functools.partial(torch.optim.Adam, lr=1e-3),
+        metrics={"border": 2},
+        **speed,
+    )
+    return plain, fast
+
+
+def _loss_and_grads(module: MotionNetModule, batch: dict):
+    module.train()
+    module.zero_grad()
+    total, _ = module.compute_losses(module(batch["bev"]), batch)
+    total.backward()
+    return total.detach(), {n: p.grad.clone() for n, p in module.named_parameters()}
+
+
+def test_channels_last_module_trains_like_the_plain_one():
+    plain, fast = _module_pair(channels_last=True)
+    conv = fast.net.backbone.stem[0].conv.weight
+    assert conv.is_contiguous(memory_format=torch.channels_last) and not conv.is_contiguous()
+    assert set(fast.state_dict()) == set(plain.state_dict())
+    # float64: at a 16 x 16 grid the deepest BatchNorm sees 2 values per channel, so fp32
+    # rounding differences of the two layouts grow to a percent in the first layers' gradients.
+    plain, fast = plain.double(), fast.double()
+    assert fast.net.backbone.stem[0].conv.weight.is_contiguous(memory_format=torch.channels_last)
+    batch = {k: v.double() if torch.is_tensor(v) and v.is_floating_point() else v
+             for k, v in tiny_batch().items()}  # fmt: skip
+    (l1, g1), (l2, g2) = _loss_and_grads(plain, batch), _loss_and_grads(fast, batch)
+    torch.testing.assert_close(l2, l1, atol=1e-10, rtol=1e-10)
+    for name in g1:
+        torch.testing.assert_close(g2[name], g1[name], atol=1e-9, rtol=1e-8, msg=name)
+
+
+def test_speed_config_group_reaches_the_module():
+    from motionnet_pl.schema import ConfigError, validate_config
+    from motionnet_pl.train import build_module
+    from tests.helpers import compose_train
+
+    cfg = compose_train("speed=fast", "trainer=cpu")
+    assert cfg.trainer.precision == "bf16-mixed"
+    assert cfg.speed.channels_last and cfg.speed.compile is True
+    module = build_module(compose_train("speed.channels_last=true", "trainer=cpu"))
+    assert module.channels_last and module.__dict__["_compiled_net"] is None
+    module = build_module(compose_train("+speed.compile={mode: default}", "trainer=cpu"))
+    assert module.__dict__["_compiled_net"] is not None
+    assert all(not k.startswith("_compiled") for k in module.state_dict())
+    with pytest.raises(ConfigError, match="speed.channels_last"):
+        validate_config(compose_train("speed.channels_last=3"))
+
+
+@pytest.mark.slow
+def test_compiled_bf16_channels_last_step_matches_eager():
+    """The fast training path (speed=fast): compiled forward and backward, channels-last.
+
+    In fp32 it gives the eager loss and gradients of the same weights; under bf16 autocast its
+    loss is the eager bf16 loss within bf16 rounding and its gradients are no further from the
+    fp32 ones than eager bf16's (compared by direction: with random weights and a small batch,
+    bf16 gradients are only ~0.8 cosine-similar to fp32 ones, eager or compiled alike)."""
+    plain, fast = _module_pair(channels_last=True, compile=True)
+    batch = tiny_batch(h=32, w=32)
+
+    def cos(a, b):
+        return torch.nn.functional.cosine_similarity(a.flatten(), b.flatten(), 0).item()
+
+    (l32, g32), (l32c, g32c) = _loss_and_grads(plain, batch), _loss_and_grads(fast, batch)
+    assert abs(l32c.item() - l32.item()) <= 1e-4 * abs(l32.item())
+    # Conv biases before a BatchNorm have zero gradient (rounding noise only): skipped.
+    names = [n for n in g32 if g32[n].abs().max() >= 1e-4]
+    assert all(cos(g32c[n], g32[n]) >= 0.999 for n in names)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        (l16, g16), (l16c, g16c) = _loss_and_grads(plain, batch), _loss_and_grads(fast, batch)
+    assert abs(l16c.item() - l16.item()) <= 3e-2 * abs(l16.item())
+    for n in names:
+        assert cos(g16c[n], g32[n]) >= cos(g16[n], g32[n]) - 0.1, n

@@ -9,19 +9,20 @@ runs the fast model and suppresses jitter, timing each stage.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 from torch import nn
 
-from motionnet_pl.data.bev import occupancy
 from motionnet_pl.data.geometry import transform_points
 from motionnet_pl.data.grid import Grid
+from motionnet_pl.models.layout import bev_channels_last, to_channels_last
 from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.postprocess import suppress_jitter
 
@@ -92,28 +93,6 @@ def count_batchnorm(model: nn.Module) -> int:
     return sum(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in model.modules())
 
 
-# ------------------------------------------------------------------------------- memory layout
-def to_channels_last(model: nn.Module) -> nn.Module:
-    """Convert 2D conv weights to ``channels_last`` and 3D conv weights to ``channels_last_3d``
-    in place (the rest of the model is 1-D parameters); returns ``model``.
-
-    ``model.to(memory_format=...)`` refuses a model holding both 4-D and 5-D weights, hence the
-    per-module conversion.
-    """
-    for module in model.modules():
-        if isinstance(module, nn.Conv2d):
-            module.weight.data = module.weight.data.contiguous(memory_format=torch.channels_last)
-        elif isinstance(module, nn.Conv3d):
-            module.weight.data = module.weight.data.contiguous(memory_format=torch.channels_last_3d)
-    return model
-
-
-def bev_channels_last(bev: torch.Tensor) -> torch.Tensor:
-    """``bev [B, T, Z, H, W]`` with memory order ``B, T, H, W, Z``: every frame (``Z`` the conv
-    channels) is then channels-last after ``flatten(0, 1)`` without a copy."""
-    return bev.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
-
-
 # --------------------------------------------------------------------------- the fast callable
 def bf16_supported() -> bool:
     """Whether this CPU has native bf16 arithmetic (AVX512-BF16 or AMX), per oneDNN."""
@@ -135,42 +114,98 @@ class InferenceSettings:
     device: str
 
 
+class _Prepared(nn.Module):
+    """The prepared network with the input cast and layout change before it and the fp32,
+    contiguous outputs after it, so that ``torch.compile`` fuses them into the first and last
+    kernels instead of separate copies."""
+
+    def __init__(self, net: nn.Module, channels_last: bool):
+        super().__init__()
+        self.net = net
+        self.channels_last = channels_last
+
+    def features(self, bev: torch.Tensor) -> MotionNetOutput:
+        bev = bev.to(torch.float32)  # uint8 / bool occupancy of the streaming voxeliser
+        if self.channels_last:
+            bev = bev_channels_last(bev)
+        return self.net(bev)
+
+    def forward(self, bev: torch.Tensor) -> MotionNetOutput:
+        out = self.features(bev)
+        return MotionNetOutput(
+            disp=out.disp.float().contiguous(),
+            cls=out.cls.float().contiguous(),
+            state=out.state.float().contiguous(),
+            relative=out.relative,
+        )
+
+
+class _Postprocessed(_Prepared):
+    """``bev -> (abs_disp, cls, state)``: the jitter-suppressed absolute displacement
+    ``[B, S, 2, H, W]`` (fp32) and the argmax class and state ``[B, H, W]`` (int64), computed in
+    the same graph as the network (``postprocess.suppress_jitter``)."""
+
+    def __init__(self, net: nn.Module, channels_last: bool, postprocess: dict):
+        super().__init__(net, channels_last)
+        self.postprocess = dict(postprocess)
+
+    def forward(self, bev: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        out = self.features(bev)
+        cls, state = out.cls.float(), out.state.float()
+        disp = suppress_jitter(out.absolute_disp().float(), cls, state, **self.postprocess)
+        return disp.contiguous(), cls.argmax(dim=1), state.argmax(dim=1)
+
+
 class FastPredictor:
     """``__call__(bev [B, T, Z, H, W]) -> MotionNetOutput`` (fp32 tensors) of a prepared copy.
 
     Built by ``compile_for_inference``; ``module`` is the prepared (folded, re-laid) network
-    and ``settings`` says what was applied.
+    and ``settings`` says what was applied. ``bev`` may be float, uint8 or bool (occupancy);
+    it is cast inside the (compiled) graph. ``postprocessed(...)`` gives a second callable
+    that also suppresses jitter and takes the argmax classes in the same graph.
     """
 
     def __init__(self, module: nn.Module, settings: InferenceSettings):
         self.module = module
         self.settings = settings
-        self._forward = module
-        if settings.compile:
-            backend = settings.backend or "inductor"
-            # Freezing (weights as constants, prepacked for oneDNN) acts under inference mode;
-            # passed per call rather than set globally so other compiles are unaffected.
-            options = {"freezing": True} if backend == "inductor" else None
-            self._forward = torch.compile(module, backend=backend, options=options)
+        self._forward = self._compiled(_Prepared(module, settings.channels_last))
 
-    def __call__(self, bev: torch.Tensor) -> MotionNetOutput:
+    def _compiled(self, module: nn.Module) -> Callable:
+        if not self.settings.compile:
+            return module
+        return torch.compile(module, backend=self.settings.backend or "inductor")
+
+    def _run(self, fn: Callable, bev: torch.Tensor):
         if bev.dim() != 5:
             raise ValueError(f"expected bev [B, T, Z, H, W], got shape {list(bev.shape)}")
         device = torch.device(self.settings.device)
-        bev = bev.to(device=device, dtype=torch.float32)
-        if self.settings.channels_last:
-            bev = bev_channels_last(bev)
-        with torch.inference_mode():
+        bev = bev.to(device=device)
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(torch.inference_mode())
+            if self.settings.compile and (self.settings.backend or "inductor") == "inductor":
+                # Freezing: weights become constants, BatchNorm-folded convs get prepacked
+                # oneDNN weights with their ReLU fused. It is read when a graph compiles (the
+                # first call, or a recompile) and only acts without autograd; set per call so
+                # that other compiles in the process are unaffected. (It must be the global
+                # config: ``torch.compile(options=...)`` does not reach the freezing pass.)
+                from torch._inductor import config as inductor_config
+
+                stack.enter_context(inductor_config.patch(freezing=True))
             if self.settings.precision == "bf16":
-                with torch.autocast(device_type=device.type, dtype=torch.bfloat16):
-                    out = self._forward(bev)
-            else:
-                out = self._forward(bev)
-            return MotionNetOutput(
-                disp=out.disp.float().contiguous(),
-                cls=out.cls.float().contiguous(),
-                state=out.state.float().contiguous(),
-            )
+                stack.enter_context(torch.autocast(device_type=device.type, dtype=torch.bfloat16))
+            return fn(bev)
+
+    def __call__(self, bev: torch.Tensor) -> MotionNetOutput:
+        return self._run(self._forward, bev)
+
+    def postprocessed(
+        self, **postprocess
+    ) -> Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """``bev -> (abs_disp [B, S, 2, H, W] fp32, cls [B, H, W], state [B, H, W])``: the
+        network, ``suppress_jitter(**postprocess)`` and the argmax in one graph (compiled when
+        this predictor is)."""
+        fn = self._compiled(_Postprocessed(self.module, self.settings.channels_last, postprocess))
+        return lambda bev: self._run(fn, bev)
 
     def __repr__(self) -> str:
         return f"FastPredictor({self.settings})"
@@ -227,6 +262,26 @@ def compile_for_inference(
 
 
 # ------------------------------------------------------------------------------------ streaming
+def voxelise_frames(frames: Sequence[np.ndarray], grid: Grid) -> np.ndarray:
+    """uint8 ``[T, H, W, Z]``: 1 in the voxels holding a point of frame ``t`` (points
+    ``[N_t, >=3]`` in the grid's frame), i.e. ``data.bev.occupancy`` of every frame, in one pass
+    over all frames and with the height axis last (the channels-last memory of the model input).
+    """
+    height, width, depth = grid.shape_xyz
+    if not frames:
+        raise ValueError("voxelise_frames: need at least one frame")
+    for i, pts in enumerate(frames):
+        if pts.ndim != 2 or pts.shape[1] < 3:
+            raise ValueError(f"voxelise_frames: frame {i} must be [N, >=3], got {pts.shape}")
+    counts = [len(pts) for pts in frames]
+    idx, mask = grid.cell_index(np.concatenate([pts[:, :3] for pts in frames]))
+    frame = np.repeat(np.arange(len(frames), dtype=np.int64), counts)
+    flat = ((frame * height + idx[:, 0]) * width + idx[:, 1]) * depth + idx[:, 2]
+    occ = np.zeros(len(frames) * height * width * depth, dtype=np.uint8)
+    occ[flat[mask]] = 1
+    return occ.reshape(len(frames), height, width, depth)
+
+
 STAGES = ("compensate", "occupancy", "model", "postprocess")
 
 
@@ -261,8 +316,14 @@ class StreamingPredictor:
     frame and the sensor -> global pose) in a ring buffer. Each ``push`` moves the past sweeps
     that the input uses (every ``frame_spacing``-th one back from the newest, SPEC section 1)
     into the newest sweep's sensor frame, drops the points with |x| < ``remove_close`` and
-    |y| < ``remove_close``, voxelises every frame (``data.bev.occupancy``), runs the model and
-    suppresses jitter (``postprocess.suppress_jitter``).
+    |y| < ``remove_close``, voxelises every frame (``voxelise_frames``, equal to
+    ``data.bev.occupancy``), runs the model and suppresses jitter
+    (``postprocess.suppress_jitter``).
+
+    Timings (``StreamingPrediction.timings``, seconds): ``compensate`` (moving the past sweeps),
+    ``occupancy`` (voxelising), ``model`` (with a ``FastPredictor``, the network, jitter
+    suppression and argmax in one compiled graph; with any other callable, the call alone) and
+    ``postprocess`` (the rest: jitter suppression for other callables, results to numpy).
 
     Args:
         model: a network ``bev [1, T, Z, H, W] -> MotionNetOutput`` (prepared here with
@@ -299,6 +360,12 @@ class StreamingPredictor:
             self.predict = compile_for_inference(model, **dict(fast or {}))
         else:
             self.predict = model
+        # A FastPredictor runs the network, jitter suppression and argmax as one graph.
+        self._fused = (
+            self.predict.postprocessed(**self.postprocess)
+            if isinstance(self.predict, FastPredictor)
+            else None
+        )
         self.history = (self.num_frames - 1) * self.frame_spacing + 1
         self._buffer: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self.history)
 
@@ -349,17 +416,23 @@ class StreamingPredictor:
                 pts = pts[~((np.abs(pts[:, 0]) < r) & (np.abs(pts[:, 1]) < r))]
             moved.append(pts)
         t1 = time.perf_counter()
-        occ = np.stack([occupancy(p, self.grid) for p in moved])
-        bev = torch.from_numpy(occ).unsqueeze(0).float()
+        occ = voxelise_frames(moved, self.grid)
+        # [1, T, Z, H, W] whose memory is (T, H, W, Z): the fast path's channels-last input.
+        bev = torch.from_numpy(occ).permute(0, 3, 1, 2).unsqueeze(0)
         t2 = time.perf_counter()
-        out = self.predict(bev)
-        t3 = time.perf_counter()
-        disp = suppress_jitter(out.absolute_disp(), out.cls, out.state, **self.postprocess)
+        if self._fused is not None:
+            disp, cls, state = self._fused(bev)
+            t3 = time.perf_counter()
+        else:
+            out = self.predict(bev.float().contiguous())
+            t3 = time.perf_counter()
+            disp = suppress_jitter(out.absolute_disp(), out.cls, out.state, **self.postprocess)
+            cls, state = out.cls.argmax(dim=1), out.state.argmax(dim=1)
         result = StreamingPrediction(
-            disp=disp[0].numpy(),
-            cls=out.cls[0].argmax(dim=0).numpy(),
-            state=out.state[0].argmax(dim=0).numpy(),
-            occupied=occ[-1].any(axis=0),
+            disp=disp[0].cpu().numpy(),
+            cls=cls[0].cpu().numpy(),
+            state=state[0].cpu().numpy(),
+            occupied=occ[-1].any(axis=-1),
             timestamp=timestamp,
             history_complete=len(self._buffer) == self.history,
         )

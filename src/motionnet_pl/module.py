@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from motionnet_pl.metrics import MotionNetMetrics
+from motionnet_pl.models.layout import bev_channels_last, to_channels_last
 from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.postprocess import suppress_jitter
 
@@ -33,6 +34,11 @@ class MotionNetModule(L.LightningModule):
         postprocess: jitter-suppression settings (``use_class``, ``use_state``, ``min_norm``).
         metrics: ``MotionNetMetrics`` keyword arguments (``border``, ...).
         speed_warmup: test batches of size 1 skipped before timing inference.
+        channels_last: keep the convolution weights and the BEV input in channels-last memory
+            order (oneDNN's native layout on CPU, tensor cores' on GPU; ``speed.channels_last``).
+        compile: ``torch.compile`` the network's forward (and so its backward) for training
+            and evaluation: False, True or a mapping of ``torch.compile`` keyword arguments
+            (``speed.compile``). The state dict keeps the plain network's names.
         mgda: an MGDA hook (``motionnet_pl.optim.MGDA``) or None. With it, the terms are
             grouped into tasks by their ``task`` attribute (default: their name) and the tasks
             balanced by the hook on the gradients w.r.t. the shared features, so ``net`` must
@@ -50,9 +56,21 @@ class MotionNetModule(L.LightningModule):
         metrics: Mapping[str, Any] | None = None,
         speed_warmup: int = 2,
         mgda: Any | None = None,
+        channels_last: bool = False,
+        compile: bool | Mapping[str, Any] = False,
     ) -> None:
         super().__init__()
         self.net = net
+        self.channels_last = bool(channels_last)
+        if self.channels_last:
+            to_channels_last(net)
+        # Not an attribute nn.Module registers: the compiled wrapper would add ``_orig_mod``
+        # copies of every parameter name to the state dict.
+        self.__dict__["_compiled_net"] = (
+            torch.compile(net, **(dict(compile) if isinstance(compile, Mapping) else {}))
+            if compile
+            else None
+        )
         terms = list(losses.values()) if isinstance(losses, Mapping) else list(losses)
         terms = [t for t in terms if t is not None]
         if not terms:
@@ -82,7 +100,11 @@ class MotionNetModule(L.LightningModule):
 
     # ------------------------------------------------------------------ forward
     def forward(self, bev: torch.Tensor) -> MotionNetOutput:
-        return self.net(bev)
+        compiled = self.__dict__["_compiled_net"]
+        return (self.net if compiled is None else compiled)(self._layout(bev))
+
+    def _layout(self, bev: torch.Tensor) -> torch.Tensor:
+        return bev_channels_last(bev) if self.channels_last else bev
 
     @property
     def needs_pair(self) -> bool:
@@ -106,14 +128,14 @@ class MotionNetModule(L.LightningModule):
 
     def _mgda_step(self, batch: dict[str, Any]) -> torch.Tensor:
         """One training loss under MGDA: shared features, per-task scales, the scaled sum."""
-        feats = [self.net.backbone(batch["bev"])]
+        feats = [self.net.backbone(self._layout(batch["bev"]))]
         outputs = self.net.heads(feats[0])
         if self.needs_pair:
             if "pair" not in batch:
                 raise ValueError(
                     "a loss term needs train pairs but the batch has none: set data.pairs=true"
                 )
-            feats.append(self.net.backbone(batch["pair"]["bev"]))
+            feats.append(self.net.backbone(self._layout(batch["pair"]["bev"])))
             batch["pair"]["outputs"] = self.net.heads(feats[1])
         values = {t.name: t(outputs, batch) for t in self.loss_terms}
         tasks: dict[str, torch.Tensor] = {}

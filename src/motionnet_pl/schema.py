@@ -159,11 +159,20 @@ class OptimSchema:
     mgda: dict[str, Any] | None = None
 
 
+@dataclass
+class SpeedSchema:
+    """``speed``: training and evaluation speed switches of ``MotionNetModule``."""
+
+    channels_last: bool = False
+    compile: bool | dict[str, Any] = False
+
+
 GROUP_SCHEMAS: dict[str, type] = {
     "data": DataSchema,
     "model": ModelSchema,
     "loss": LossSchema,
     "optim": OptimSchema,
+    "speed": SpeedSchema,
 }
 
 
@@ -241,6 +250,12 @@ def _check_value(path: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Non
         if len(inner) == 1:
             _check_value(path, value, inner[0], meta)
             return
+        for option in inner:
+            try:
+                _check_value(path, value, option, meta)
+                return
+            except ConfigError:
+                continue
         _fail(path, value, _describe(tp))
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, Mapping):
@@ -344,7 +359,7 @@ def _cross_checks(groups: dict[str, Any]) -> None:
 
 
 def validate_config(cfg: DictConfig) -> None:
-    """Check the data, model, loss and optim groups of a composed config (see module doc).
+    """Check the data, model, loss, optim and speed groups of a composed config (see module doc).
 
     Raises ``ConfigError`` naming the first bad key path and what was expected.
     """

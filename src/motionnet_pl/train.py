@@ -34,6 +34,10 @@ def build_module(cfg: DictConfig):
     optimizer = instantiate(cfg.optim.optimizer)
     scheduler = instantiate(cfg.optim.scheduler) if cfg.optim.get("scheduler") else None
     mgda = instantiate(cfg.optim.mgda) if cfg.optim.get("mgda") else None
+    speed = cfg.get("speed") or {}
+    compile_opts = speed.get("compile", False)
+    if isinstance(compile_opts, DictConfig):
+        compile_opts = OmegaConf.to_container(compile_opts, resolve=True)
     return MotionNetModule(
         net=net,
         losses=losses,
@@ -42,6 +46,8 @@ def build_module(cfg: DictConfig):
         postprocess=OmegaConf.to_container(cfg.postprocess, resolve=True),
         metrics=OmegaConf.to_container(cfg.metrics, resolve=True),
         mgda=mgda,
+        channels_last=bool(speed.get("channels_last", False)),
+        compile=compile_opts,
     )
 
 

@@ -294,3 +294,41 @@ def test_spatial_and_foreground_are_zero_without_any_instance():
         value = term(out(disp), batch)
         value.backward()
         assert value.item() == 0.0
+
+
+def test_full_segment_tables_give_the_compact_values(monkeypatch):
+    """On an accelerator the tables keep every cell (no data-dependent size, no host sync);
+    on a CPU only instance cells. Both give the same values and gradients, also with no
+    instance at all."""
+    import motionnet_pl.losses.consistency as consistency
+
+    g = torch.Generator().manual_seed(5)
+    rel1 = torch.randn(2, S, 2, 8, 8, generator=g)
+    rel2 = torch.randn(2, S, 2, 8, 8, generator=g)
+    inst1 = torch.randint(0, 4, (2, 8, 8), generator=g) * (torch.rand(2, 8, 8, generator=g) > 0.5)
+    inst2 = torch.randint(0, 4, (2, 8, 8), generator=g)
+    terms = (
+        SpatialConsistencyLoss(),
+        SpatialConsistencyLoss(pairs=False),
+        ForegroundTemporalLoss(),
+    )
+
+    def values(inst_a, inst_b):
+        rows = []
+        for term in terms:
+            x = rel1.clone().requires_grad_(True)
+            v = term(out(x), pair_batch(inst_a, inst_b, rel2))
+            (grad,) = torch.autograd.grad(v, x, allow_unused=True)
+            rows.append((v.detach(), torch.zeros_like(x) if grad is None else grad))
+        return rows
+
+    for inst_a, inst_b in ((inst1, inst2), (torch.zeros_like(inst1), torch.zeros_like(inst2))):
+        compact = values(inst_a, inst_b)
+        monkeypatch.setattr(consistency, "compact_segments", lambda device: False)
+        full = values(inst_a, inst_b)
+        monkeypatch.undo()
+        for (vc, gc), (vf, gf) in zip(compact, full, strict=True):
+            torch.testing.assert_close(vf, vc, atol=1e-6, rtol=1e-5)
+            torch.testing.assert_close(gf, gc, atol=1e-6, rtol=1e-5)
+    assert any(v.item() > 0 for v, _ in compact) is False  # the second case has no instance
+    assert all(v.item() > 0 for v, _ in values(inst1, inst2))

@@ -36,6 +36,12 @@ def _pair_of(term: LossTerm, batch: dict[str, Any]) -> tuple[dict[str, Any], Mot
     return pair, pair["outputs"]
 
 
+def compact_segments(device: torch.device) -> bool:
+    """Whether the segment tables keep only instance cells (on a CPU) or every cell (on an
+    accelerator, where sizing them by the data would synchronise host and device)."""
+    return device.type == "cpu"
+
+
 class _Segments:
     """The cells of C clips of a batch grouped by (sample, instance) and by (.., clip).
 
@@ -44,8 +50,9 @@ class _Segments:
     clip's cells in raster order (``h * W + w``, the authors' "adjacent in index"). A segment is
     one (b, instance, clip) run of that order.
 
-    Only the cells of real instances (id > 0) are kept. Attributes (M = the number of such
-    cells; segment tables have M rows, rows past the last segment are empty):
+    On a CPU only the cells of real instances (id > 0) are kept, elsewhere all cells
+    (``compact_segments``). Attributes (M = the number of kept cells; segment tables have M
+    rows, rows past the last segment and background segments have count 0):
         order:   [M] flat (b, c, h, w) index of each sorted position.
         seg:     [M] segment id of each sorted position.
         same:    [M - 1] True where sorted positions k and k + 1 are in the same segment of a
@@ -59,9 +66,15 @@ class _Segments:
         c, b, h, w = instance.shape
         flat = instance.permute(1, 0, 2, 3).reshape(-1).long()  # (b, c, h, w) order
         device = flat.device
-        # Only instance cells take part: background cells are most of the grid, and sorting and
-        # gathering them cost most of the term's time. (One sync: the number of such cells.)
-        cells = torch.nonzero(flat > 0).squeeze(1)
+        if compact_segments(device):
+            # Only instance cells take part: background cells are most of the grid, and
+            # sorting and gathering them cost most of the term's time on a CPU. (Their number
+            # sizes the tables: a host-device sync, free on a CPU.)
+            cells = torch.nonzero(flat > 0).squeeze(1)
+        else:
+            # Every cell, so that no size depends on the data (no sync on a GPU): background
+            # cells form segments with count 0, which every term skips.
+            cells = torch.arange(flat.numel(), device=device)
         inst = flat[cells]
         m = inst.numel()
         self.empty = m == 0
@@ -195,7 +208,7 @@ class ForegroundTemporalLoss(LossTerm):
         sums = vals.new_zeros(m, k).index_add_(0, segs.seg, vals)
         means = sums / segs.count.clamp(min=1)[:, None].to(vals.dtype)
         counted = segs.both_clips()
-        nxt = torch.cat([means[1:], means.new_zeros(1, k)])
+        nxt = torch.cat([means[1:], means.new_zeros(1, k)])[:m]  # segment s + 1 (m may be 0)
         per_inst = F.smooth_l1_loss(means, nxt, reduction="none", beta=1.0).mean(dim=1)
         n = counted.sum().to(vals.dtype)
         return torch.where(counted, per_inst, per_inst.new_zeros(())).sum() / n.clamp(min=1.0)

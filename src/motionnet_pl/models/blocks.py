@@ -69,9 +69,17 @@ class TemporalConvBnReLU(nn.Module):
                 f"temporal conv with kernel {self.kernel_size} needs at least that many frames, "
                 f"got input [B, T, C, H, W] = {list(x.shape)}"
             )
-        # Conv3d wants [B, C, T, H, W].
-        y = F.relu(self.bn(self.conv(x.transpose(1, 2))))
-        return y.transpose(1, 2)
+        # A (k, 1, 1) kernel mixes frames of one cell only, so the Conv3d equals a 2D conv
+        # with kernel (k, 1) on [B, C, T, H * W] (the same weights without the last axis).
+        # With per-frame channels-last memory (B, T, H, W, C) that view is channels-last
+        # itself, so oneDNN's 2D kernel runs without a copy (Conv3d on the transposed input
+        # copied it to [B, C, T, H, W] first); the result is channels_last_3d for BatchNorm3d.
+        height, width = x.shape[-2:]
+        cells = x.permute(0, 2, 1, 3, 4).flatten(3)
+        weight = self.conv.weight.squeeze(-1)
+        y = F.conv2d(cells, weight, self.conv.bias).unflatten(3, (height, width))
+        y = F.relu(self.bn(y))
+        return y.permute(0, 2, 1, 3, 4)
 
 
 class EncoderLevel(nn.Module):

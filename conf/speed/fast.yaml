@@ -1,0 +1,10 @@
+# @package _global_
+# The fast training path: bf16 mixed precision (Lightning's precision setting), channels-last
+# memory and torch.compile of the network. `speed=fast`. On this repo's 2-core CPU it trains
+# about 3.5x faster than eager fp32 with all loss terms (BENCHMARKS.md); the first steps compile
+# (about a minute on a CPU). GPU users get the same three switches.
+speed:
+  channels_last: true
+  compile: true
+trainer:
+  precision: bf16-mixed
