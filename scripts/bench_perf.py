@@ -63,7 +63,7 @@ os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")
 torch._dynamo.config.recompile_limit = 256
 torch._dynamo.config.accumulated_recompile_limit = 4096
 
-SECTIONS = ("inference", "memory", "train", "loader", "streaming", "scaling", "gpu")
+SECTIONS = ("inference", "accuracy", "memory", "train", "loader", "streaming", "scaling", "gpu")
 OCCUPANCY = 0.008  # share of occupied voxels of a nuScenes sweep (SPEC section 7)
 WORLD = ROOT / "data_cache" / "synthetic" / "world_s0_n8"
 LOADER_CACHE = ROOT / "data_cache" / "synthetic" / "world_s0_n8_cache" / "f5_g16.0"
@@ -374,6 +374,55 @@ def measure_loader(train_size: int, rounds: int) -> dict | None:
     return out
 
 
+def latest_checkpoint() -> Path | None:
+    """The newest best-by-val checkpoint of a ``make train`` run under ``runs/train``."""
+    found = sorted((ROOT / "runs" / "train").glob("*/checkpoints/epoch*.ckpt"),
+                   key=lambda p: p.stat().st_mtime)  # fmt: skip
+    return found[-1] if found else None
+
+
+ACCURACY_CONFIGS: dict[str, dict | None] = {
+    "eager fp32 (training forward)": None,
+    "fast fp32 (fold + CL + compile)": {"precision": "fp32"},
+    "fast bf16 (fold + CL + compile + bf16)": {"precision": "bf16"},
+}
+
+
+def measure_accuracy(ckpt: Path | None) -> dict | None:
+    """The test split of the embedded default (``make train``'s synthetic world, 128 x 128) with
+    its trained checkpoint, through the Lightning test loop: the training forward against the
+    deployment path (``speed.inference``), metrics and s/clip of each."""
+    if ckpt is None or not (LOADER_CACHE / "manifest.json").is_file():
+        return None
+    import lightning as L
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf, open_dict
+
+    from motionnet_pl.checkpoints import load_weights
+    from motionnet_pl.train import CONF_DIR, build_module
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("eval", overrides=["experiment=default", f"ckpt_path={ckpt}"],
+                      return_hydra_config=True)  # fmt: skip
+    HydraConfig.instance().set_config(cfg)
+    rows = {}
+    for name, inference in ACCURACY_CONFIGS.items():
+        log(f"accuracy: {name}")
+        with open_dict(cfg):
+            cfg.speed.inference = OmegaConf.create(inference) if inference else None
+        module = build_module(cfg)
+        load_weights(module, ckpt)
+        trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                            enable_progress_bar=False, enable_model_summary=False)  # fmt: skip
+        trainer.test(module, datamodule=instantiate(cfg.data), verbose=False)
+        rows[name] = dict(module.test_results)
+    return {"ckpt": str(ckpt.relative_to(ROOT)), "rows": rows}
+
+
 def measure_streaming(sweeps: int, half: float) -> dict | None:
     if not (WORLD / "splits.json").is_file():
         return None
@@ -508,6 +557,31 @@ def render(args, results: dict, started: str, load_start: str) -> str:
             inference_table(r),
             "",
         ]
+    if results.get("accuracy"):
+        r = results["accuracy"]
+        keys = ["err_static_mean", "err_slow_mean", "err_slow_median", "err_fast_mean",
+                "err_fast_median", "mca", "oa"]  # fmt: skip
+        ref = r["rows"][next(iter(r["rows"]))]
+        rows = []
+        for name, res in r["rows"].items():
+            cells = []
+            for k in keys:
+                v, v0 = res.get(k, float("nan")), ref.get(k, float("nan"))
+                rel = (v - v0) / abs(v0) if v0 else 0.0
+                cells.append(f"{v:.4f} ({rel:+.2%})")
+            rows.append([name, *cells, f"{1000 * res.get('s_per_clip', float('nan')):.1f}"])
+        lines += [
+            "### Accuracy of the fast path on the synthetic test split",
+            "",
+            f"`make train`'s checkpoint `{r['ckpt']}` (128 x 128 grid), the Lightning test "
+            "loop over the held-out synthetic scenes with `speed.inference` unset (the "
+            "training forward) and set (`compile_for_inference`); in brackets the change "
+            "relative to the first row (target for bf16: <= 1 %). Errors in metres, MCA and OA "
+            "as fractions.",
+            "",
+            table(["path", *keys, "ms/clip (B=1)"], rows),
+            "",
+        ]
     if "memory" in results:
         rows = []
         for m in results["memory"]:
@@ -625,6 +699,8 @@ def main(argv=None) -> int:
     results: dict = {}
     if "inference" in sections:
         results["inference"] = measure_inference(args.size, args.rounds, cpu)
+    if "accuracy" in sections:
+        results["accuracy"] = measure_accuracy(None if args.quick else latest_checkpoint())
     if "train" in sections:
         results["train"] = measure_train(args.size, max(args.rounds // 3, 2), cpu)
     if "loader" in sections:

@@ -205,6 +205,14 @@ def test_voxelise_frames_equals_occupancy_of_each_frame():
     # z 0.5 -> floor(1.25) - floor(-7.5) = 1 + 8 = 9.
     one = voxelise_frames([np.array([[0.3, -0.1, 0.5]], dtype=np.float32)], grid)
     assert np.argwhere(one).tolist() == [[0, 17, 15, 9]]
+    # The ego square: |x| < 1 and |y| < 1 dropped, (1.0, 0.5) kept (strict).
+    close = voxelise_frames(frames, grid, remove_close=1.0)
+    kept = [f[~((np.abs(f[:, 0]) < 1.0) & (np.abs(f[:, 1]) < 1.0))] for f in frames]
+    want = np.stack([occupancy(f, grid) for f in kept])
+    np.testing.assert_array_equal(close.transpose(0, 3, 1, 2).astype(bool), want)
+    assert close.sum() < got.sum()
+    edge = np.array([[1.0, 0.5, 0.0], [0.99, -0.99, 0.0]], dtype=np.float32)
+    assert voxelise_frames([edge], grid, remove_close=1.0).sum() == 1
     with pytest.raises(ValueError, match="frame 0"):
         voxelise_frames([np.zeros((3, 2))], grid)
 

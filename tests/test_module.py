@@ -184,3 +184,24 @@ def test_compiled_bf16_channels_last_step_matches_eager():
     assert abs(l16c.item() - l16.item()) <= 3e-2 * abs(l16.item())
     for n in names:
         assert cos(g16c[n], g32[n]) >= cos(g16[n], g32[n]) - 0.1, n
+
+
+def test_test_loop_can_run_the_deployment_path():
+    """``speed.inference``: the test loop runs ``compile_for_inference`` of the network; in
+    fp32 it reports the metrics of the training forward."""
+    import lightning as L
+
+    plain, fast = _module_pair(inference={"precision": "fp32", "compile": False})
+    batches = [tiny_batch(b=1, h=32, w=32) for _ in range(3)]
+    results = []
+    for module in (plain, fast):
+        trainer = L.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False,
+                            enable_progress_bar=False, enable_model_summary=False)  # fmt: skip
+        trainer.test(module, dataloaders=torch.utils.data.DataLoader(batches, batch_size=None),
+                     verbose=False)  # fmt: skip
+        results.append(module.test_results)
+    assert fast.__dict__["_fast_predictor"] is not None
+    assert plain.__dict__["_fast_predictor"] is None
+    for key, value in results[0].items():
+        if key != "s_per_clip":
+            assert results[1][key] == pytest.approx(value, abs=1e-5, nan_ok=True), key

@@ -121,3 +121,40 @@ def test_predict_cli_writes_npz_and_gif(mini_nuscenes, tmp_path):
         assert list(z["stages"]) == [*STAGES, "total"] and z["timings"].shape == (3, 5)
         assert not z["history_complete"].any()  # 3 sweeps < the 17 the buffer holds
     assert (out / "predictions.gif").stat().st_size > 0
+
+
+def _streams_agree(fast: dict, tol: float) -> None:
+    """A FastPredictor (network, jitter suppression and argmax in one graph) and the plain
+    eager model (jitter suppression after it) give the same streaming predictions."""
+    from motionnet_pl.inference import FastPredictor
+    from motionnet_pl.models.official import build_official_architecture
+
+    torch.manual_seed(0)
+    net = build_official_architecture().eval()
+    pp = {"use_class": False, "use_state": False, "min_norm": 1e-3}
+    fused = StreamingPredictor(net, grid=GRID, postprocess=pp, fast=fast)
+    assert isinstance(fused.predict, FastPredictor) and fused._fused is not None
+
+    def eager(bev):
+        with torch.no_grad():
+            return net(bev)
+
+    plain = StreamingPredictor(eager, grid=GRID, postprocess=pp)
+    rng = np.random.default_rng(0)
+    for k in range(6):
+        pts = rng.uniform(-4, 4, (400, 3)).astype(np.float32)
+        pts[:, 2] = rng.uniform(-3, 2, 400)
+        a, b = fused.push(pts, _pose(0.3 * k)), plain.push(pts, _pose(0.3 * k))
+        np.testing.assert_allclose(a.disp, b.disp, atol=tol, rtol=0)
+        assert (a.cls == b.cls).mean() >= 0.99 and (a.state == b.state).mean() >= 0.99
+        np.testing.assert_array_equal(a.occupied, b.occupied)
+    assert np.abs(a.disp).sum() > 0  # motion survives this jitter setting
+
+
+def test_fused_fast_path_streams_like_the_eager_model():
+    _streams_agree({"precision": "fp32", "compile": False}, tol=1e-4)
+
+
+@pytest.mark.slow
+def test_compiled_fused_fast_path_streams_like_the_eager_model():
+    _streams_agree({"precision": "fp32", "compile": True}, tol=1e-4)

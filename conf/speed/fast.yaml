@@ -6,5 +6,6 @@
 speed:
   channels_last: true
   compile: true
+  inference: null   # e.g. {precision: bf16}: test with the deployment path (see speed/default)
 trainer:
   precision: bf16-mixed

@@ -142,8 +142,9 @@ class _Prepared(nn.Module):
 
 class _Postprocessed(_Prepared):
     """``bev -> (abs_disp, cls, state)``: the jitter-suppressed absolute displacement
-    ``[B, S, 2, H, W]`` (fp32) and the argmax class and state ``[B, H, W]`` (int64), computed in
-    the same graph as the network (``postprocess.suppress_jitter``)."""
+    ``[B, S, 2, H, W]`` (fp32, not necessarily contiguous) and the argmax class and state
+    ``[B, H, W]`` (int64), computed in the same graph as the network
+    (``postprocess.suppress_jitter``)."""
 
     def __init__(self, net: nn.Module, channels_last: bool, postprocess: dict):
         super().__init__(net, channels_last)
@@ -152,8 +153,24 @@ class _Postprocessed(_Prepared):
     def forward(self, bev: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         out = self.features(bev)
         cls, state = out.cls.float(), out.state.float()
-        disp = suppress_jitter(out.absolute_disp().float(), cls, state, **self.postprocess)
-        return disp.contiguous(), cls.argmax(dim=1), state.argmax(dim=1)
+        disp = out.disp.float()
+        if out.relative:
+            disp = cumulative_steps(disp)
+        disp = suppress_jitter(disp, cls, state, **self.postprocess)
+        # Left in the network's channels-last order: a contiguous copy costs ~10 % of the call.
+        return disp, cls.argmax(dim=1), state.argmax(dim=1)
+
+
+def cumulative_steps(rel: torch.Tensor) -> torch.Tensor:
+    """``cumsum(rel, dim=1)`` of ``rel [B, S, 2, H, W]`` written as S - 1 additions, in the same
+    order: the compiler fuses them into one pass with what follows, where ``torch.cumsum``
+    stays a separate, slow library call on a channels-last tensor."""
+    acc = rel[:, 0]
+    steps = [acc]
+    for s in range(1, rel.shape[1]):
+        acc = acc + rel[:, s]
+        steps.append(acc)
+    return torch.stack(steps, dim=1)
 
 
 class FastPredictor:
@@ -262,24 +279,40 @@ def compile_for_inference(
 
 
 # ------------------------------------------------------------------------------------ streaming
-def voxelise_frames(frames: Sequence[np.ndarray], grid: Grid) -> np.ndarray:
+def voxelise_frames(
+    frames: Sequence[np.ndarray], grid: Grid, remove_close: float | None = None
+) -> np.ndarray:
     """uint8 ``[T, H, W, Z]``: 1 in the voxels holding a point of frame ``t`` (points
-    ``[N_t, >=3]`` in the grid's frame), i.e. ``data.bev.occupancy`` of every frame, in one pass
-    over all frames and with the height axis last (the channels-last memory of the model input).
+    ``[N_t, >=3]`` in the grid's frame), i.e. ``data.bev.occupancy`` of every frame with the
+    height axis last (the channels-last memory of the model input).
+
+    ``remove_close``: also drop the points with |x| < r and |y| < r (the ego square, SPEC
+    section 1), as the preprocessing does before voxelising. The cell index is
+    ``Grid.cell_index``'s arithmetic (float64, strict crop), one column at a time.
     """
-    height, width, depth = grid.shape_xyz
     if not frames:
         raise ValueError("voxelise_frames: need at least one frame")
-    for i, pts in enumerate(frames):
+    shape = grid.shape_xyz
+    offsets = [int(np.floor(lo / size)) for lo, size in zip(grid.lower, grid.size, strict=True)]
+    cells = []
+    for t, pts in enumerate(frames):
         if pts.ndim != 2 or pts.shape[1] < 3:
-            raise ValueError(f"voxelise_frames: frame {i} must be [N, >=3], got {pts.shape}")
-    counts = [len(pts) for pts in frames]
-    idx, mask = grid.cell_index(np.concatenate([pts[:, :3] for pts in frames]))
-    frame = np.repeat(np.arange(len(frames), dtype=np.int64), counts)
-    flat = ((frame * height + idx[:, 0]) * width + idx[:, 1]) * depth + idx[:, 2]
-    occ = np.zeros(len(frames) * height * width * depth, dtype=np.uint8)
-    occ[flat[mask]] = 1
-    return occ.reshape(len(frames), height, width, depth)
+            raise ValueError(f"voxelise_frames: frame {t} must be [N, >=3], got {pts.shape}")
+        keep = np.ones(len(pts), dtype=bool)
+        if remove_close:
+            keep &= ~((np.abs(pts[:, 0]) < remove_close) & (np.abs(pts[:, 1]) < remove_close))
+        flat = np.full(len(pts), t, dtype=np.int64)
+        for axis in range(3):
+            c = pts[:, axis].astype(np.float64)
+            lo, hi, size = grid.lower[axis], grid.upper[axis], grid.size[axis]
+            keep &= (c > lo) & (c < hi)
+            i = np.floor(c / size).astype(np.int64) - offsets[axis]
+            keep &= (i >= 0) & (i < shape[axis])
+            flat = flat * shape[axis] + i
+        cells.append(flat[keep])
+    occ = np.zeros(len(frames) * shape[0] * shape[1] * shape[2], dtype=np.uint8)
+    occ[np.concatenate(cells)] = 1
+    return occ.reshape(len(frames), *shape)
 
 
 STAGES = ("compensate", "occupancy", "model", "postprocess")
@@ -321,9 +354,10 @@ class StreamingPredictor:
     (``postprocess.suppress_jitter``).
 
     Timings (``StreamingPrediction.timings``, seconds): ``compensate`` (moving the past sweeps),
-    ``occupancy`` (voxelising), ``model`` (with a ``FastPredictor``, the network, jitter
-    suppression and argmax in one compiled graph; with any other callable, the call alone) and
-    ``postprocess`` (the rest: jitter suppression for other callables, results to numpy).
+    ``occupancy`` (dropping the ego square and voxelising), ``model`` (with a
+    ``FastPredictor``, the network, jitter suppression and argmax in one compiled graph; with
+    any other callable, the call alone) and ``postprocess`` (the rest: jitter suppression for
+    other callables, results to numpy).
 
     Args:
         model: a network ``bev [1, T, Z, H, W] -> MotionNetOutput`` (prepared here with
@@ -407,16 +441,12 @@ class StreamingPredictor:
         t0 = time.perf_counter()
         frames = self.frames()
         global_to_now = np.linalg.inv(frames[-1][1])
-        moved = []
-        for pts, pose in frames:
-            if pose is not frames[-1][1]:
-                pts = transform_points(global_to_now @ pose, pts)
-            if self.remove_close:
-                r = self.remove_close
-                pts = pts[~((np.abs(pts[:, 0]) < r) & (np.abs(pts[:, 1]) < r))]
-            moved.append(pts)
+        moved = [
+            pts if pose is frames[-1][1] else transform_points(global_to_now @ pose, pts)
+            for pts, pose in frames
+        ]
         t1 = time.perf_counter()
-        occ = voxelise_frames(moved, self.grid)
+        occ = voxelise_frames(moved, self.grid, remove_close=self.remove_close)
         # [1, T, Z, H, W] whose memory is (T, H, W, Z): the fast path's channels-last input.
         bev = torch.from_numpy(occ).permute(0, 3, 1, 2).unsqueeze(0)
         t2 = time.perf_counter()

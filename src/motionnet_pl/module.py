@@ -39,6 +39,10 @@ class MotionNetModule(L.LightningModule):
         compile: ``torch.compile`` the network's forward (and so its backward) for training
             and evaluation: False, True or a mapping of ``torch.compile`` keyword arguments
             (``speed.compile``). The state dict keeps the plain network's names.
+        inference: test with the deployment path instead of the training forward:
+            ``motionnet_pl.inference.compile_for_inference`` keyword arguments (``precision``,
+            ``compile``, ...; ``speed.inference``), applied to the network at the start of each
+            test epoch. None (default): test with ``forward``.
         mgda: an MGDA hook (``motionnet_pl.optim.MGDA``) or None. With it, the terms are
             grouped into tasks by their ``task`` attribute (default: their name) and the tasks
             balanced by the hook on the gradients w.r.t. the shared features, so ``net`` must
@@ -58,6 +62,7 @@ class MotionNetModule(L.LightningModule):
         mgda: Any | None = None,
         channels_last: bool = False,
         compile: bool | Mapping[str, Any] = False,
+        inference: Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__()
         self.net = net
@@ -71,6 +76,8 @@ class MotionNetModule(L.LightningModule):
             if compile
             else None
         )
+        self.inference_cfg = dict(inference) if inference is not None else None
+        self.__dict__["_fast_predictor"] = None
         terms = list(losses.values()) if isinstance(losses, Mapping) else list(losses)
         terms = [t for t in terms if t is not None]
         if not terms:
@@ -203,13 +210,20 @@ class MotionNetModule(L.LightningModule):
 
     def on_test_epoch_start(self) -> None:
         self._test_times = []
+        if self.inference_cfg is not None:
+            from motionnet_pl.inference import compile_for_inference
+
+            self.__dict__["_fast_predictor"] = compile_for_inference(
+                self.net, device=self.device, **self.inference_cfg
+            )
 
     def test_step(self, batch: dict[str, Any], batch_idx: int) -> None:
         timed = batch["bev"].shape[0] == 1 and batch_idx >= self.speed_warmup
         if timed and batch["bev"].is_cuda:
             torch.cuda.synchronize()
         start = time.perf_counter()
-        outputs = self(batch["bev"])
+        fast = self.__dict__["_fast_predictor"]
+        outputs = self(batch["bev"]) if fast is None else fast(batch["bev"])
         if timed:
             if batch["bev"].is_cuda:
                 torch.cuda.synchronize()

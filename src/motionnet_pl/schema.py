@@ -160,11 +160,23 @@ class OptimSchema:
 
 
 @dataclass
+class InferenceSchema:
+    """``speed.inference``: ``compile_for_inference`` arguments used by the test loop."""
+
+    precision: str = _f("fp32", choices=("fp32", "bf16"))
+    backend: str | None = "inductor"
+    channels_last: bool = True
+    fold_bn: bool = True
+    compile: bool = True
+
+
+@dataclass
 class SpeedSchema:
     """``speed``: training and evaluation speed switches of ``MotionNetModule``."""
 
     channels_last: bool = False
     compile: bool | dict[str, Any] = False
+    inference: InferenceSchema | None = None
 
 
 GROUP_SCHEMAS: dict[str, type] = {

@@ -48,6 +48,11 @@ def build_module(cfg: DictConfig):
         mgda=mgda,
         channels_last=bool(speed.get("channels_last", False)),
         compile=compile_opts,
+        inference=(
+            OmegaConf.to_container(speed["inference"], resolve=True)
+            if speed.get("inference")
+            else None
+        ),
     )
 
 

@@ -72,14 +72,21 @@ class Grid:
     def cell_index(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Integer (i, j, k) per point [N, 3] and the mask of points inside the crop and grid.
 
-        Points outside the crop get an index too; callers keep ``mask`` rows only.
+        Points outside the crop get an index too; callers keep ``mask`` rows only. Computed in
+        float64 one axis at a time (a contiguous column each: several times faster than on the
+        [N, 3] block, the same values).
         """
-        p = np.asarray(points, dtype=np.float64)[:, :3]
-        idx = np.floor(p / self.size).astype(np.int64) - np.floor(self.lower / self.size).astype(
-            np.int64
-        )
-        shape = np.array(self.shape_xyz)
-        mask = self.crop_mask(p) & np.all((idx >= 0) & (idx < shape), axis=1)
+        p = np.asarray(points)[:, :3]
+        idx = np.empty((len(p), 3), dtype=np.int64)
+        mask = np.ones(len(p), dtype=bool)
+        for axis, (lo, hi, size, cells) in enumerate(
+            zip(self.lower, self.upper, self.size, self.shape_xyz, strict=True)
+        ):
+            c = p[:, axis].astype(np.float64)
+            mask &= (c > lo) & (c < hi)
+            i = np.floor(c / size).astype(np.int64) - int(np.floor(lo / size))
+            mask &= (i >= 0) & (i < cells)
+            idx[:, axis] = i
         return idx, mask
 
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
