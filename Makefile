@@ -27,8 +27,10 @@ format:
 	$(BIN)/ruff format src tests plugins
 	$(BIN)/ruff check --fix src tests plugins
 
+# Both scripts replace their own marked region of BENCHMARKS.md; notes outside stay.
 bench:
-	$(BIN)/python scripts/bench.py --out BENCHMARKS.md
+	$(BIN)/python scripts/bench.py --merge BENCHMARKS.md
+	$(BIN)/python scripts/bench_perf.py --merge BENCHMARKS.md
 
 .PHONY: bench-perf
 bench-perf:

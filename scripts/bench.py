@@ -601,6 +601,9 @@ def render(plan: Plan, machine: list[list[str]], parts: list[str]) -> str:
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, help="Markdown file to write (default: stdout)")
+    p.add_argument(
+        "--merge", type=Path, help="Markdown file whose `bench.py` region to replace (make bench)"
+    )
     p.add_argument("--quick", action="store_true", help="smoke sizes: 3 s scene, 64x64, 1 repeat")
     p.add_argument(
         "--sections",
@@ -645,7 +648,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.train_log is not None:
         parts.append(train_log_section(args.train_log))
     text = render(plan, machine, parts)
-    if args.out is None:
+    if args.merge is not None:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from bench_merge import merge_region
+
+        merge_region(args.merge, "bench.py", text)
+        log(f"merged into {args.merge}")
+    elif args.out is None:
         sys.stdout.write(text)
     else:
         args.out.write_text(text)

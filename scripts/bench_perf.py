@@ -1,13 +1,16 @@
 """Performance benchmarks of the fast inference and training paths, written as Markdown.
 
-``python scripts/bench_perf.py --out BENCHMARKS_perf.md`` (``make bench-perf``); the lead merges
-the section into BENCHMARKS.md. Sections (``--sections``, all by default):
+``make bench`` replaces this script's region of BENCHMARKS.md (``--merge BENCHMARKS.md``);
+``make bench-perf`` writes it alone (``--out BENCHMARKS_perf.md``). Sections (``--sections``,
+all by default):
 
 - ``inference``: full 1 x 5 x 13 x 256 x 256 input, batch 1: median latency of eager fp32, of
   each optimisation of ``motionnet_pl.inference.compile_for_inference`` alone (BatchNorm
   folding, channels-last, torch.compile, bf16 autocast) and of all together, as ratios to eager
   fp32 measured in this one process, round-robin (one call of each configuration per round, so
   that a change of machine load hits all alike); the largest difference to eager on each output.
+- ``accuracy``: ``make train``'s checkpoint on the synthetic test split through the Lightning
+  test loop, training forward against the deployment path (``speed.inference``).
 - ``memory``: peak resident memory (``VmHWM`` of ``/proc/self/status``) of each inference
   configuration and of the training steps, each in a fresh child process (compilation included).
 - ``train``: one training step (forward, loss terms, backward, Adam) at batch 2, base loss
@@ -674,6 +677,7 @@ def render(args, results: dict, started: str, load_start: str) -> str:
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="BENCHMARKS_perf.md")
+    p.add_argument("--merge", default=None, help="Markdown file whose region to replace")
     p.add_argument("--sections", default=",".join(SECTIONS))
     p.add_argument("--quick", action="store_true", help="tiny sizes: a smoke check")
     p.add_argument("--rounds", type=int, default=None)
@@ -716,7 +720,13 @@ def main(argv=None) -> int:
     if "gpu" in sections:
         results["gpu"] = measure_gpu(args.size, args.rounds * 3)
     text = render(args, results, started, load_start)
-    Path(args.out).write_text(text + "\n")
+    if args.merge:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from bench_merge import merge_region
+
+        merge_region(args.merge, "bench_perf.py", text)
+    else:
+        Path(args.out).write_text(text + "\n")
     print(text)
     return 0
 

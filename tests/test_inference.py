@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from motionnet_pl.data.bev import occupancy
+from motionnet_pl.data.geometry import transform_points
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.inference import (
     compile_for_inference,
@@ -213,8 +214,21 @@ def test_voxelise_frames_equals_occupancy_of_each_frame():
     assert close.sum() < got.sum()
     edge = np.array([[1.0, 0.5, 0.0], [0.99, -0.99, 0.0]], dtype=np.float32)
     assert voxelise_frames([edge], grid, remove_close=1.0).sum() == 1
+    # Frames moved by a rigid transform first: as transform_points, then occupancy.
+    yaw = 0.3
+    m = np.eye(4)
+    m[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    m[:3, 3] = [0.7, -1.1, 0.05]
+    moved = voxelise_frames(frames, grid, remove_close=1.0, transforms=[m, None, m, None])
+    ref = [transform_points(m, f) if k in (0, 2) else f for k, f in enumerate(frames)]
+    ref = [f[~((np.abs(f[:, 0]) < 1.0) & (np.abs(f[:, 1]) < 1.0))] for f in ref]
+    np.testing.assert_array_equal(
+        moved.transpose(0, 3, 1, 2).astype(bool), np.stack([occupancy(f, grid) for f in ref])
+    )
     with pytest.raises(ValueError, match="frame 0"):
         voxelise_frames([np.zeros((3, 2))], grid)
+    with pytest.raises(ValueError, match="2 transforms for 4 frames"):
+        voxelise_frames(frames, grid, transforms=[None, None])
 
 
 class _TinyNet(nn.Module):

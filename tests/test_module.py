@@ -158,6 +158,12 @@ def test_speed_config_group_reaches_the_module():
     assert all(not k.startswith("_compiled") for k in module.state_dict())
     with pytest.raises(ConfigError, match="speed.channels_last"):
         validate_config(compose_train("speed.channels_last=3"))
+    module = build_module(compose_train("speed.inference={precision: bf16}", "trainer=cpu"))
+    assert module.inference_cfg == {"precision": "bf16"}
+    with pytest.raises(ConfigError, match="speed.inference.precision"):
+        validate_config(compose_train("speed.inference={precision: fp16}"))
+    with pytest.raises(ConfigError, match="speed.inference.fast"):
+        validate_config(compose_train("speed.inference={fast: true}"))
 
 
 @pytest.mark.slow

@@ -20,7 +20,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from motionnet_pl.data.geometry import transform_points
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.models.layout import bev_channels_last, to_channels_last
 from motionnet_pl.models.output import MotionNetOutput
@@ -190,7 +189,9 @@ class FastPredictor:
     def _compiled(self, module: nn.Module) -> Callable:
         if not self.settings.compile:
             return module
-        return torch.compile(module, backend=self.settings.backend or "inductor")
+        # Static shapes: one graph per input shape (a deployment has one grid). Dynamo's
+        # automatic dynamic shapes, after a few shapes in one process, fail under freezing.
+        return torch.compile(module, backend=self.settings.backend or "inductor", dynamic=False)
 
     def _run(self, fn: Callable, bev: torch.Tensor):
         if bev.dim() != 5:
@@ -280,30 +281,48 @@ def compile_for_inference(
 
 # ------------------------------------------------------------------------------------ streaming
 def voxelise_frames(
-    frames: Sequence[np.ndarray], grid: Grid, remove_close: float | None = None
+    frames: Sequence[np.ndarray],
+    grid: Grid,
+    remove_close: float | None = None,
+    transforms: Sequence[np.ndarray | None] | None = None,
 ) -> np.ndarray:
     """uint8 ``[T, H, W, Z]``: 1 in the voxels holding a point of frame ``t`` (points
     ``[N_t, >=3]`` in the grid's frame), i.e. ``data.bev.occupancy`` of every frame with the
     height axis last (the channels-last memory of the model input).
 
-    ``remove_close``: also drop the points with |x| < r and |y| < r (the ego square, SPEC
+    ``transforms``: per frame a 4x4 matrix (or None) moving its points into the grid's frame
+    first, as ``geometry.transform_points`` (float64, the result rounded to float32).
+    ``remove_close``: then drop the points with |x| < r and |y| < r (the ego square, SPEC
     section 1), as the preprocessing does before voxelising. The cell index is
-    ``Grid.cell_index``'s arithmetic (float64, strict crop), one column at a time.
+    ``Grid.cell_index``'s arithmetic (float64, strict crop). All of it runs one coordinate
+    column at a time, which is several times faster than on [N, 3] blocks.
     """
     if not frames:
         raise ValueError("voxelise_frames: need at least one frame")
+    transforms = list(transforms) if transforms is not None else [None] * len(frames)
+    if len(transforms) != len(frames):
+        raise ValueError(f"voxelise_frames: {len(transforms)} transforms for {len(frames)} frames")
     shape = grid.shape_xyz
     offsets = [int(np.floor(lo / size)) for lo, size in zip(grid.lower, grid.size, strict=True)]
     cells = []
-    for t, pts in enumerate(frames):
+    for t, (pts, m) in enumerate(zip(frames, transforms, strict=True)):
         if pts.ndim != 2 or pts.shape[1] < 3:
             raise ValueError(f"voxelise_frames: frame {t} must be [N, >=3], got {pts.shape}")
+        cols = [pts[:, a] for a in range(3)]
+        if m is not None:
+            src = [c.astype(np.float64) for c in cols]
+            cols = [
+                (m[a, 0] * src[0] + m[a, 1] * src[1] + m[a, 2] * src[2] + m[a, 3]).astype(
+                    pts.dtype if pts.dtype == np.float32 else np.float64
+                )
+                for a in range(3)
+            ]
         keep = np.ones(len(pts), dtype=bool)
         if remove_close:
-            keep &= ~((np.abs(pts[:, 0]) < remove_close) & (np.abs(pts[:, 1]) < remove_close))
+            keep &= ~((np.abs(cols[0]) < remove_close) & (np.abs(cols[1]) < remove_close))
         flat = np.full(len(pts), t, dtype=np.int64)
         for axis in range(3):
-            c = pts[:, axis].astype(np.float64)
+            c = cols[axis].astype(np.float64)
             lo, hi, size = grid.lower[axis], grid.upper[axis], grid.size[axis]
             keep &= (c > lo) & (c < hi)
             i = np.floor(c / size).astype(np.int64) - offsets[axis]
@@ -353,8 +372,9 @@ class StreamingPredictor:
     ``data.bev.occupancy``), runs the model and suppresses jitter
     (``postprocess.suppress_jitter``).
 
-    Timings (``StreamingPrediction.timings``, seconds): ``compensate`` (moving the past sweeps),
-    ``occupancy`` (dropping the ego square and voxelising), ``model`` (with a
+    Timings (``StreamingPrediction.timings``, seconds): ``compensate`` (the rigid transforms of
+    the past sweeps), ``occupancy`` (moving their points, dropping the ego square and
+    voxelising, one pass per coordinate column), ``model`` (with a
     ``FastPredictor``, the network, jitter suppression and argmax in one compiled graph; with
     any other callable, the call alone) and ``postprocess`` (the rest: jitter suppression for
     other callables, results to numpy).
@@ -426,7 +446,8 @@ class StreamingPredictor:
             raise ValueError(f"push: points must be numeric [N, >=3], got {points.shape}")
         if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
             raise ValueError(f"push: sensor_to_global must be a finite [4, 4], got {pose.shape}")
-        self._buffer.append((points[:, :3].astype(np.float32, copy=False), pose))
+        # Column-major copy: the voxeliser reads one coordinate column at a time.
+        self._buffer.append((np.asfortranarray(points[:, :3], dtype=np.float32), pose))
         return self._predict(timestamp)
 
     def frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -441,12 +462,11 @@ class StreamingPredictor:
         t0 = time.perf_counter()
         frames = self.frames()
         global_to_now = np.linalg.inv(frames[-1][1])
-        moved = [
-            pts if pose is frames[-1][1] else transform_points(global_to_now @ pose, pts)
-            for pts, pose in frames
-        ]
+        moves = [None if pose is frames[-1][1] else global_to_now @ pose for _, pose in frames]
         t1 = time.perf_counter()
-        occ = voxelise_frames(moved, self.grid, remove_close=self.remove_close)
+        occ = voxelise_frames(
+            [pts for pts, _ in frames], self.grid, remove_close=self.remove_close, transforms=moves
+        )
         # [1, T, Z, H, W] whose memory is (T, H, W, Z): the fast path's channels-last input.
         bev = torch.from_numpy(occ).permute(0, 3, 1, 2).unsqueeze(0)
         t2 = time.perf_counter()

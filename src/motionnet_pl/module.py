@@ -71,11 +71,10 @@ class MotionNetModule(L.LightningModule):
             to_channels_last(net)
         # Not an attribute nn.Module registers: the compiled wrapper would add ``_orig_mod``
         # copies of every parameter name to the state dict.
-        self.__dict__["_compiled_net"] = (
-            torch.compile(net, **(dict(compile) if isinstance(compile, Mapping) else {}))
-            if compile
-            else None
-        )
+        # Static shapes unless asked otherwise: training, validation and test batches have
+        # fixed sizes, a graph each.
+        options = {"dynamic": False, **(dict(compile) if isinstance(compile, Mapping) else {})}
+        self.__dict__["_compiled_net"] = torch.compile(net, **options) if compile else None
         self.inference_cfg = dict(inference) if inference is not None else None
         self.__dict__["_fast_predictor"] = None
         terms = list(losses.values()) if isinstance(losses, Mapping) else list(losses)
