@@ -437,10 +437,19 @@ def measure_streaming(sweeps: int, half: float) -> dict | None:
     grid = Grid(x_range=(-half, half), y_range=(-half, half))
     sp = StreamingPredictor(build_net(), grid=grid, fast=INFER_CONFIGS[FAST])
     loads = [(reader.load_points(sd), reader.sensor_to_global(sd)) for sd in sds]
-    results = [sp.push(p, pose) for p, pose in loads]
+    # Each push followed by one call of the plain fast network on a clip of the same size: the
+    # network's own latency at the same moment (this shared host's speed drifts by up to 1.5x).
+    bev = random_bev(1, grid.H)
+    results, plain = [], []
+    for p, pose in loads:
+        results.append(sp.push(p, pose))
+        t0 = time.perf_counter()
+        sp.predict(bev)
+        plain.append(time.perf_counter() - t0)
     steady = results[3:]
     stages = (*STAGES, "total")
     return {
+        "plain_ms": median_ms(plain[3:]),
         "scene": scene["name"],
         "sweeps": len(steady),
         "points": statistics.median(len(p) for p, _ in loads),
@@ -630,7 +639,11 @@ def render(args, results: dict, started: str, load_start: str) -> str:
             f"### Streaming, one sweep in, prediction out ({r['grid']} x {r['grid']}, fast path)",
             "",
             f"`StreamingPredictor` over {r['sweeps']} sweeps of `{r['scene']}` (synthetic world, "
-            f"median {r['points']:.0f} points per sweep), after 3 warm-up sweeps. Target 50 ms.",
+            f"median {r['points']:.0f} points per sweep), after 3 warm-up sweeps. Target 50 ms. "
+            "Stage `model` is the network, jitter suppression and argmax in one compiled graph "
+            "(`FastPredictor.postprocessed`); `compensate` only builds the rigid transforms, "
+            "`occupancy` moves the points, drops the ego square and voxelises. After each push "
+            f"the plain fast network alone took {r['plain_ms']:.1f} ms (median, same run).",
             "",
             table(["stage", "median ms", "p90 ms"], rows),
             "",

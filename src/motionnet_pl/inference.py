@@ -280,6 +280,48 @@ def compile_for_inference(
 
 
 # ------------------------------------------------------------------------------------ streaming
+def voxel_cells(
+    frames: Sequence[np.ndarray],
+    grid: Grid,
+    remove_close: float | None = None,
+    transforms: Sequence[np.ndarray | None] | None = None,
+) -> list[np.ndarray]:
+    """Per frame, the flat indices into ``[T, H, W, Z]`` of its occupied voxels (with
+    repeats); see ``voxelise_frames``. Frame by frame: one frame's columns stay in cache."""
+    if not frames:
+        raise ValueError("voxelise_frames: need at least one frame")
+    transforms = list(transforms) if transforms is not None else [None] * len(frames)
+    if len(transforms) != len(frames):
+        raise ValueError(f"voxelise_frames: {len(transforms)} transforms for {len(frames)} frames")
+    shape = grid.shape_xyz
+    offsets = [int(np.floor(lo / size)) for lo, size in zip(grid.lower, grid.size, strict=True)]
+    cells = []
+    for t, (pts, m) in enumerate(zip(frames, transforms, strict=True)):
+        if pts.ndim != 2 or pts.shape[1] < 3:
+            raise ValueError(f"voxelise_frames: frame {t} must be [N, >=3], got {pts.shape}")
+        cols = [pts[:, a] for a in range(3)]
+        if m is not None:  # as transform_points: float64, rounded to the points' float32
+            src = [c.astype(np.float64) for c in cols]
+            out = np.float32 if pts.dtype == np.float32 else np.float64
+            cols = [
+                (m[a, 0] * src[0] + m[a, 1] * src[1] + m[a, 2] * src[2] + m[a, 3]).astype(out)
+                for a in range(3)
+            ]
+        keep = np.ones(len(pts), dtype=bool)
+        if remove_close:
+            keep &= ~((np.abs(cols[0]) < remove_close) & (np.abs(cols[1]) < remove_close))
+        flat = np.full(len(pts), t, dtype=np.int64)
+        for axis in range(3):
+            c = cols[axis].astype(np.float64)
+            lo, hi, size = grid.lower[axis], grid.upper[axis], grid.size[axis]
+            keep &= (c > lo) & (c < hi)
+            i = np.floor(c / size).astype(np.int64) - offsets[axis]
+            keep &= (i >= 0) & (i < shape[axis])
+            flat = flat * shape[axis] + i
+        cells.append(flat[keep])
+    return cells
+
+
 def voxelise_frames(
     frames: Sequence[np.ndarray],
     grid: Grid,
@@ -295,40 +337,10 @@ def voxelise_frames(
     ``remove_close``: then drop the points with |x| < r and |y| < r (the ego square, SPEC
     section 1), as the preprocessing does before voxelising. The cell index is
     ``Grid.cell_index``'s arithmetic (float64, strict crop). All of it runs one coordinate
-    column at a time, which is several times faster than on [N, 3] blocks.
+    column at a time, several times faster than on [N, 3] blocks.
     """
-    if not frames:
-        raise ValueError("voxelise_frames: need at least one frame")
-    transforms = list(transforms) if transforms is not None else [None] * len(frames)
-    if len(transforms) != len(frames):
-        raise ValueError(f"voxelise_frames: {len(transforms)} transforms for {len(frames)} frames")
+    cells = voxel_cells(frames, grid, remove_close, transforms)
     shape = grid.shape_xyz
-    offsets = [int(np.floor(lo / size)) for lo, size in zip(grid.lower, grid.size, strict=True)]
-    cells = []
-    for t, (pts, m) in enumerate(zip(frames, transforms, strict=True)):
-        if pts.ndim != 2 or pts.shape[1] < 3:
-            raise ValueError(f"voxelise_frames: frame {t} must be [N, >=3], got {pts.shape}")
-        cols = [pts[:, a] for a in range(3)]
-        if m is not None:
-            src = [c.astype(np.float64) for c in cols]
-            cols = [
-                (m[a, 0] * src[0] + m[a, 1] * src[1] + m[a, 2] * src[2] + m[a, 3]).astype(
-                    pts.dtype if pts.dtype == np.float32 else np.float64
-                )
-                for a in range(3)
-            ]
-        keep = np.ones(len(pts), dtype=bool)
-        if remove_close:
-            keep &= ~((np.abs(cols[0]) < remove_close) & (np.abs(cols[1]) < remove_close))
-        flat = np.full(len(pts), t, dtype=np.int64)
-        for axis in range(3):
-            c = cols[axis].astype(np.float64)
-            lo, hi, size = grid.lower[axis], grid.upper[axis], grid.size[axis]
-            keep &= (c > lo) & (c < hi)
-            i = np.floor(c / size).astype(np.int64) - offsets[axis]
-            keep &= (i >= 0) & (i < shape[axis])
-            flat = flat * shape[axis] + i
-        cells.append(flat[keep])
     occ = np.zeros(len(frames) * shape[0] * shape[1] * shape[2], dtype=np.uint8)
     occ[np.concatenate(cells)] = 1
     return occ.reshape(len(frames), *shape)
@@ -464,9 +476,14 @@ class StreamingPredictor:
         global_to_now = np.linalg.inv(frames[-1][1])
         moves = [None if pose is frames[-1][1] else global_to_now @ pose for _, pose in frames]
         t1 = time.perf_counter()
-        occ = voxelise_frames(
+        cells = voxel_cells(
             [pts for pts, _ in frames], self.grid, remove_close=self.remove_close, transforms=moves
         )
+        height, width, depth = self.grid.shape_xyz
+        occ = np.zeros((len(frames), height, width, depth), dtype=np.uint8)
+        occ.reshape(-1)[np.concatenate(cells)] = 1
+        occupied = np.zeros(height * width, dtype=bool)  # cells of the newest sweep
+        occupied[(cells[-1] // depth) % (height * width)] = True
         # [1, T, Z, H, W] whose memory is (T, H, W, Z): the fast path's channels-last input.
         bev = torch.from_numpy(occ).permute(0, 3, 1, 2).unsqueeze(0)
         t2 = time.perf_counter()
@@ -482,7 +499,7 @@ class StreamingPredictor:
             disp=disp[0].cpu().numpy(),
             cls=cls[0].cpu().numpy(),
             state=state[0].cpu().numpy(),
-            occupied=occ[-1].any(axis=-1),
+            occupied=occupied.reshape(height, width),
             timestamp=timestamp,
             history_complete=len(self._buffer) == self.history,
         )
