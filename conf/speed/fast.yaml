@@ -1,7 +1,7 @@
 # @package _global_
 # The fast training path: bf16 mixed precision (Lightning's precision setting), channels-last
 # memory and torch.compile of the network. `speed=fast`. On this repo's 2-core CPU it trains
-# about 3.5x faster than eager fp32 with all loss terms (BENCHMARKS.md); the first steps compile
+# 3.0-3.5x faster than eager fp32 with all loss terms (BENCHMARKS.md); the first steps compile
 # (about a minute on a CPU). GPU users get the same three switches.
 speed:
   channels_last: true
