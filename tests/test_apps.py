@@ -23,14 +23,16 @@ EXPERIMENTS = sorted(p.stem for p in (Path(CONF_DIR) / "experiment").glob("*.yam
 BIN = Path(sys.executable).parent
 
 
-def run_app(app: str, home: Path, *overrides: str) -> subprocess.CompletedProcess:
+def run_app(
+    app: str, home: Path, *overrides: str, timeout: int = 600
+) -> subprocess.CompletedProcess:
     env = {**os.environ, "MOTIONNET_HOME": str(home), "PYTHONUNBUFFERED": "1"}
     return subprocess.run(
         [str(BIN / app), *overrides],
         capture_output=True,
         text=True,
         env=env,
-        timeout=600,
+        timeout=timeout,
     )
 
 

@@ -14,7 +14,8 @@ from tests.test_apps import run_app
 
 @pytest.mark.slow
 def test_default_experiment_beats_the_static_model_on_held_out_scenes(tmp_path):
-    proc = run_app("motionnet-train", tmp_path, "experiment=default")
+    # `make train` takes about 9 minutes alone on the 2 cores: room for a shared machine.
+    proc = run_app("motionnet-train", tmp_path, "experiment=default", timeout=1800)
     assert proc.returncode == 0, proc.stderr[-3000:]
     tables = sorted((tmp_path / "runs" / "train").glob("*/eval_table.json"))
     rows = json.loads(tables[-1].read_text())
