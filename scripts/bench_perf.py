@@ -398,20 +398,13 @@ def measure_accuracy(ckpt: Path | None) -> dict | None:
     if ckpt is None or not (LOADER_CACHE / "manifest.json").is_file():
         return None
     import lightning as L
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from hydra.core.hydra_config import HydraConfig
     from hydra.utils import instantiate
     from omegaconf import OmegaConf, open_dict
 
     from motionnet_pl.checkpoints import load_weights
-    from motionnet_pl.train import CONF_DIR, build_module
+    from motionnet_pl.train import build_module, compose_config
 
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose("eval", overrides=["experiment=default", f"ckpt_path={ckpt}"],
-                      return_hydra_config=True)  # fmt: skip
-    HydraConfig.instance().set_config(cfg)
+    cfg = compose_config("eval", "experiment=default", f"ckpt_path={ckpt}")
     rows = {}
     for name, inference in ACCURACY_CONFIGS.items():
         log(f"accuracy: {name}")

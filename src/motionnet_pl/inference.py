@@ -294,7 +294,6 @@ def voxel_cells(
     if len(transforms) != len(frames):
         raise ValueError(f"voxelise_frames: {len(transforms)} transforms for {len(frames)} frames")
     shape = grid.shape_xyz
-    offsets = [int(np.floor(lo / size)) for lo, size in zip(grid.lower, grid.size, strict=True)]
     cells = []
     for t, (pts, m) in enumerate(zip(frames, transforms, strict=True)):
         if pts.ndim != 2 or pts.shape[1] < 3:
@@ -312,11 +311,8 @@ def voxel_cells(
             keep &= ~((np.abs(cols[0]) < remove_close) & (np.abs(cols[1]) < remove_close))
         flat = np.full(len(pts), t, dtype=np.int64)
         for axis in range(3):
-            c = cols[axis].astype(np.float64)
-            lo, hi, size = grid.lower[axis], grid.upper[axis], grid.size[axis]
-            keep &= (c > lo) & (c < hi)
-            i = np.floor(c / size).astype(np.int64) - offsets[axis]
-            keep &= (i >= 0) & (i < shape[axis])
+            i, inside = grid.axis_index(axis, cols[axis])
+            keep &= inside
             flat = flat * shape[axis] + i
         cells.append(flat[keep])
     return cells
@@ -336,8 +332,8 @@ def voxelise_frames(
     first, as ``geometry.transform_points`` (float64, the result rounded to float32).
     ``remove_close``: then drop the points with |x| < r and |y| < r (the ego square, SPEC
     section 1), as the preprocessing does before voxelising. The cell index is
-    ``Grid.cell_index``'s arithmetic (float64, strict crop). All of it runs one coordinate
-    column at a time, several times faster than on [N, 3] blocks.
+    ``Grid.axis_index``, as in ``Grid.cell_index`` (float64, strict crop). All of it runs one
+    coordinate column at a time, several times faster than on [N, 3] blocks.
     """
     cells = voxel_cells(frames, grid, remove_close, transforms)
     shape = grid.shape_xyz

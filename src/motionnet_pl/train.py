@@ -22,6 +22,21 @@ register_resolvers()
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
+def compose_config(config_name: str, *overrides: str) -> DictConfig:
+    """The composed ``config_name`` config (``train``, ``eval``) with its hydra node, set as the
+    current HydraConfig so ``${hydra:...}`` interpolations (output and sweep dirs) resolve as in
+    a real job: for tests, benchmarks and notebooks."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name, overrides=list(overrides), return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)
+    return cfg
+
+
 def build_module(cfg: DictConfig):
     """The network and the LightningModule from the model, loss and optim groups."""
     from motionnet_pl.module import MotionNetModule

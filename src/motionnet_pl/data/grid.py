@@ -72,22 +72,26 @@ class Grid:
     def cell_index(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Integer (i, j, k) per point [N, 3] and the mask of points inside the crop and grid.
 
-        Points outside the crop get an index too; callers keep ``mask`` rows only. Computed in
-        float64 one axis at a time (a contiguous column each: several times faster than on the
-        [N, 3] block, the same values).
+        Points outside the crop get an index too; callers keep ``mask`` rows only. One
+        ``axis_index`` per coordinate column (several times faster than on the [N, 3] block).
         """
         p = np.asarray(points)[:, :3]
         idx = np.empty((len(p), 3), dtype=np.int64)
         mask = np.ones(len(p), dtype=bool)
-        for axis, (lo, hi, size, cells) in enumerate(
-            zip(self.lower, self.upper, self.size, self.shape_xyz, strict=True)
-        ):
-            c = p[:, axis].astype(np.float64)
-            mask &= (c > lo) & (c < hi)
-            i = np.floor(c / size).astype(np.int64) - int(np.floor(lo / size))
-            mask &= (i >= 0) & (i < cells)
-            idx[:, axis] = i
+        for axis in range(3):
+            idx[:, axis], inside = self.axis_index(axis, p[:, axis])
+            mask &= inside
         return idx, mask
+
+    def axis_index(self, axis: int, coords: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cell index along ``axis`` (0 x, 1 y, 2 z) of ``coords`` [N] and the mask of those
+        strictly inside the crop and the grid: ``floor(c / size) - floor(lo / size)`` in
+        float64 (the authors' convention)."""
+        c = np.asarray(coords).astype(np.float64)
+        lo, hi = (self.x_range, self.y_range, self.z_range)[axis]
+        size = self.voxel_size[axis]
+        i = np.floor(c / size).astype(np.int64) - math.floor(lo / size)
+        return i, (c > lo) & (c < hi) & (i >= 0) & (i < self.shape_xyz[axis])
 
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """Centre x of each H cell and centre y of each W cell, metres."""
