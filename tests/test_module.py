@@ -49,13 +49,15 @@ class ConstantTerm(LossTerm):
         return outputs.disp.sum() * 0.0 + self.value
 
 
-def make_module(terms) -> MotionNetModule:
+def make_module(terms, **kwargs) -> MotionNetModule:
+    """MotionNet with ``terms``; ``kwargs`` go to ``MotionNetModule`` (speed switches)."""
     net = MotionNet(STPN(in_channels=13, num_frames=5), MotionNetHeads(in_channels=32))
     return MotionNetModule(
         net=net,
         losses=terms,
         optimizer=functools.partial(torch.optim.Adam, lr=1e-3),
         metrics={"border": 2},
+        **kwargs,
     )
 
 
@@ -106,15 +108,8 @@ def _module_pair(**speed) -> tuple[MotionNetModule, MotionNetModule]:
     """Two modules with the same weights: plain, and with the given speed switches."""
     torch.manual_seed(0)
     plain = make_module([ClassificationLoss(), StateLoss(), MotionLoss()])
-    net = MotionNet(STPN(in_channels=13, num_frames=5), MotionNetHeads(in_channels=32))
-    net.load_state_dict(plain.net.state_dict())
-    fast = MotionNetModule(
-        net=net,
-        losses=[ClassificationLoss(), StateLoss(), MotionLoss()],
-        optimizer=functools.partial(torch.optim.Adam, lr=1e-3),
-        metrics={"border": 2},
-        **speed,
-    )
+    fast = make_module([ClassificationLoss(), StateLoss(), MotionLoss()], **speed)
+    fast.net.load_state_dict(plain.net.state_dict())
     return plain, fast
 
 

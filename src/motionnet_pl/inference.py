@@ -335,11 +335,14 @@ def voxelise_frames(
     ``Grid.axis_index``, as in ``Grid.cell_index`` (float64, strict crop). All of it runs one
     coordinate column at a time, several times faster than on [N, 3] blocks.
     """
-    cells = voxel_cells(frames, grid, remove_close, transforms)
-    shape = grid.shape_xyz
-    occ = np.zeros(len(frames) * shape[0] * shape[1] * shape[2], dtype=np.uint8)
-    occ[np.concatenate(cells)] = 1
-    return occ.reshape(len(frames), *shape)
+    return fill_voxels(voxel_cells(frames, grid, remove_close, transforms), grid)
+
+
+def fill_voxels(cells: Sequence[np.ndarray], grid: Grid) -> np.ndarray:
+    """uint8 ``[T, H, W, Z]`` (T = ``len(cells)``) with 1 at the flat indices of ``cells``."""
+    occ = np.zeros((len(cells), *grid.shape_xyz), dtype=np.uint8)
+    occ.reshape(-1)[np.concatenate(cells)] = 1
+    return occ
 
 
 STAGES = ("compensate", "occupancy", "model", "postprocess")
@@ -475,9 +478,8 @@ class StreamingPredictor:
         cells = voxel_cells(
             [pts for pts, _ in frames], self.grid, remove_close=self.remove_close, transforms=moves
         )
+        occ = fill_voxels(cells, self.grid)
         height, width, depth = self.grid.shape_xyz
-        occ = np.zeros((len(frames), height, width, depth), dtype=np.uint8)
-        occ.reshape(-1)[np.concatenate(cells)] = 1
         occupied = np.zeros(height * width, dtype=bool)  # cells of the newest sweep
         occupied[(cells[-1] // depth) % (height * width)] = True
         # [1, T, Z, H, W] whose memory is (T, H, W, Z): the fast path's channels-last input.
