@@ -72,22 +72,33 @@ WORLD = ROOT / "data_cache" / "synthetic" / "world_s0_n8"
 LOADER_CACHE = ROOT / "data_cache" / "synthetic" / "world_s0_n8_cache" / "f5_g16.0"
 
 INFER_CONFIGS: dict[str, dict] = {
-    "eager fp32": dict(fold_bn=False, channels_last=False, compile=False, precision="fp32"),
-    "BN fold": dict(fold_bn=True, channels_last=False, compile=False, precision="fp32"),
-    "channels-last": dict(fold_bn=False, channels_last=True, compile=False, precision="fp32"),
-    "torch.compile": dict(fold_bn=False, channels_last=False, compile=True, precision="fp32"),
-    "bf16 autocast": dict(fold_bn=False, channels_last=False, compile=False, precision="bf16"),
-    "compile + bf16": dict(fold_bn=False, channels_last=False, compile=True, precision="bf16"),
-    "all (fold + CL + compile + bf16)": dict(
-        fold_bn=True, channels_last=True, compile=True, precision="bf16"
+    "eager fp32": dict(fold_bn=False, channels_last=False, compile=False, precision="fp32",
+                       frame_by_frame=False),
+    "BN fold": dict(fold_bn=True, channels_last=False, compile=False, precision="fp32",
+                    frame_by_frame=False),
+    "channels-last": dict(fold_bn=False, channels_last=True, compile=False, precision="fp32",
+                          frame_by_frame=False),
+    "frame by frame": dict(fold_bn=False, channels_last=False, compile=False, precision="fp32",
+                           frame_by_frame=True),
+    "torch.compile": dict(fold_bn=False, channels_last=False, compile=True, precision="fp32",
+                          frame_by_frame=False),
+    "bf16 autocast": dict(fold_bn=False, channels_last=False, compile=False, precision="bf16",
+                          frame_by_frame=False),
+    "compile + bf16": dict(fold_bn=False, channels_last=False, compile=True, precision="bf16",
+                           frame_by_frame=False),
+    "all but frame by frame": dict(fold_bn=True, channels_last=True, compile=True,
+                                   precision="bf16", frame_by_frame=False),
+    "all (fold + CL + frames + compile + bf16)": dict(
+        fold_bn=True, channels_last=True, compile=True, precision="bf16", frame_by_frame=True
     ),
-    "all, fp32": dict(fold_bn=True, channels_last=True, compile=True, precision="fp32"),
+    "all, fp32": dict(fold_bn=True, channels_last=True, compile=True, precision="fp32",
+                      frame_by_frame=True),
     "fold + CL + bf16, no compile": dict(
-        fold_bn=True, channels_last=True, compile=False, precision="bf16"
+        fold_bn=True, channels_last=True, compile=False, precision="bf16", frame_by_frame=True
     ),
-}
+}  # fmt: skip
 NO_COMPILE = "fold + CL + bf16, no compile"
-FAST = "all (fold + CL + compile + bf16)"
+FAST = "all (fold + CL + frames + compile + bf16)"
 TRAIN_CONFIGS: dict[str, dict] = {
     "eager fp32": dict(bf16=False, channels_last=False, compile=False),
     "bf16 autocast": dict(bf16=True, channels_last=False, compile=False),
@@ -387,7 +398,7 @@ def latest_checkpoint() -> Path | None:
 ACCURACY_CONFIGS: dict[str, dict | None] = {
     "eager fp32 (training forward)": None,
     "fast fp32 (fold + CL + compile)": {"precision": "fp32"},
-    "fast bf16 (fold + CL + compile + bf16)": {"precision": "bf16"},
+    "fast bf16 (fold + CL + frames + compile + bf16)": {"precision": "bf16"},
 }
 
 

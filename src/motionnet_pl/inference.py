@@ -111,6 +111,7 @@ class InferenceSettings:
     fold_bn: bool
     compile: bool
     device: str
+    frame_by_frame: bool = False
 
 
 class _Prepared(nn.Module):
@@ -237,6 +238,7 @@ def compile_for_inference(
     fold_bn: bool = True,
     compile: bool = True,
     device: str | torch.device | None = None,
+    frame_by_frame: bool | None = None,
 ) -> FastPredictor:
     """Prepare a copy of ``model`` (``bev [B, T, Z, H, W] -> MotionNetOutput``) for inference.
 
@@ -251,6 +253,10 @@ def compile_for_inference(
         compile: wrap in ``torch.compile``; the first call compiles (tens of seconds on CPU).
             With inductor, freezing (weights as constants, prepacked for oneDNN) is on.
         device: where to run; default: where the model's parameters are.
+        frame_by_frame: set ``frame_by_frame`` on every submodule that has the attribute
+            (``STPN``: the stem and the first level one frame at a time, same values; with the
+            other options about 10 % faster on this CPU, where each frame's maps then stay in
+            cache, BENCHMARKS.md). ``None`` (default): on for CPUs, off on other devices.
 
     Tolerances (tests/test_inference.py): fp32 with every option within 1e-4 absolute of
     eager fp32 on the motion output; bf16 within a few 1e-2 on logits and motion of a
@@ -268,6 +274,11 @@ def compile_for_inference(
         p.requires_grad_(False)
     if channels_last:
         to_channels_last(module)
+    if frame_by_frame is None:
+        frame_by_frame = device.type == "cpu"
+    for sub in module.modules():
+        if hasattr(sub, "frame_by_frame"):
+            sub.frame_by_frame = bool(frame_by_frame)
     settings = InferenceSettings(
         precision=precision,
         backend=backend if compile else None,
@@ -275,6 +286,7 @@ def compile_for_inference(
         fold_bn=fold_bn,
         compile=compile,
         device=str(device),
+        frame_by_frame=bool(frame_by_frame),
     )
     return FastPredictor(module, settings)
 

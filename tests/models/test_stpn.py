@@ -133,3 +133,49 @@ def test_full_resolution_cpu_latency():
         f"\nMotionNet eager CPU forward 1x5x13x256x256: {elapsed:.3f} s "
         f"({torch.get_num_threads()} threads)"
     )
+
+
+def _random_bn_stats(net: torch.nn.Module) -> torch.nn.Module:
+    gen = torch.Generator().manual_seed(3)
+    for m in net.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.running_mean.copy_(torch.randn(m.num_features, generator=gen))
+            m.running_var.copy_(torch.rand(m.num_features, generator=gen) + 0.5)
+            m.weight.data.copy_(torch.randn(m.num_features, generator=gen))
+    return net
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"fusion": "late"}, {"num_frames": 3}])
+def test_frame_by_frame_equals_the_batched_order_in_eval(kwargs):
+    torch.manual_seed(0)
+    stpn = _random_bn_stats(STPN(**kwargs)).double().eval()
+    stems = []
+    stpn.stem.register_forward_hook(lambda _m, inp, _out: stems.append(tuple(inp[0].shape)))
+    bev = (torch.rand(2, stpn.num_frames, 13, 32, 32, dtype=torch.float64) < 0.3).double()
+    with torch.no_grad():
+        want = stpn(bev)
+        assert stems == [(2 * stpn.num_frames, 13, 32, 32)] and not stpn.runs_frame_by_frame
+        stpn.frame_by_frame = True
+        got = stpn(bev)
+    assert stpn.runs_frame_by_frame
+    # One stem call per frame, each with the whole batch; the values are the batched ones.
+    assert stems[1:] == [(2, 13, 32, 32)] * stpn.num_frames
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+
+
+def test_frame_by_frame_is_ignored_in_training_and_early_fusion():
+    torch.manual_seed(0)
+    bev = torch.rand(2, 5, 13, 16, 16)
+    stpn = STPN()
+    stpn.frame_by_frame = True
+    # Training mode: BatchNorm takes statistics over all B * T frames, so the order stays.
+    assert stpn.train().runs_frame_by_frame is False
+    early = STPN(fusion="early")
+    early.frame_by_frame = True
+    assert early.eval().runs_frame_by_frame is False
+    stpn.eval()
+    assert stpn.runs_frame_by_frame
+    with torch.no_grad():
+        batched = STPN()
+        batched.load_state_dict(stpn.state_dict())
+        torch.testing.assert_close(stpn(bev), batched.eval()(bev), rtol=0, atol=1e-5)

@@ -90,6 +90,14 @@ class STPN(nn.Module):
 
     ``forward(bev [B, T, Z, H, W]) -> [B, channels[0], H, W]``; H and W must be divisible by
     ``2 ** len(temporal_kernels)``.
+
+    ``frame_by_frame`` (attribute, default False; ``inference.compile_for_inference`` sets it):
+    in eval mode, run the frames one at a time through the stem and the first level's 2D convs
+    and keep the stem's temporal max as a running maximum, instead of one batch of B * T
+    frames. The values are the same (eval-mode BatchNorm uses its running statistics, so no
+    frame sees another); on the CPU it is faster, as each frame's maps stay in cache and the
+    stacked full-resolution stem output is never written (BENCHMARKS.md). It has no effect in
+    training mode, with early-fusion blocks, or when the first level is not an STC block.
     """
 
     def __init__(
@@ -163,6 +171,7 @@ class STPN(nn.Module):
             DecoderLevel(deep, lateral, lateral, convs_per_level)
             for deep, lateral in zip(channels[:0:-1], channels[-2::-1], strict=True)
         )
+        self.frame_by_frame = False
 
     @property
     def level_frames(self) -> tuple[int, ...]:
@@ -177,17 +186,47 @@ class STPN(nn.Module):
     def forward(self, bev: torch.Tensor) -> torch.Tensor:
         """``bev [B, T, Z, H, W]`` (oldest frame first) -> features ``[B, C, H, W]``."""
         self._check_input(bev)
-        x = per_frame(self.stem, bev)
-        for block in self.early:
-            x = block(x)
-        pyramid = [x]
-        for level in self.encoder:
+        # pyramid: the input of every encoder level, then the last level's output. The
+        # frame-by-frame order gives the stem's already max-pooled over time ([B, C, H, W]).
+        if self.runs_frame_by_frame:
+            stem_max, x = self._stem_and_first_level(bev)
+            pyramid, levels = [stem_max, x], self.encoder[1:]
+        else:
+            x = per_frame(self.stem, bev)
+            for block in self.early:
+                x = block(x)
+            pyramid, levels = [x], self.encoder
+        for level in levels:
             x = level(x)
             pyramid.append(x)
         y = temporal_max_pool(pyramid[-1])
         for level, lateral in zip(self.decoder, reversed(pyramid[:-1]), strict=True):
-            y = level(y, temporal_max_pool(lateral))
+            y = level(y, lateral if lateral.dim() == 4 else temporal_max_pool(lateral))
         return y
+
+    @property
+    def runs_frame_by_frame(self) -> bool:
+        """Whether ``forward`` takes the frame-by-frame order now (class docstring)."""
+        return (
+            self.frame_by_frame
+            and not self.training
+            and not self.early
+            and type(self.encoder[0]) is EncoderLevel
+        )
+
+    def _stem_and_first_level(self, bev: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eval mode, one frame at a time: the stem's output max-pooled over time
+        ``[B, C0, H, W]`` and the first level's output ``[B, T1, C1, H / 2, W / 2]``."""
+        first = self.encoder[0]
+        stem_max, frames = None, []
+        for t in range(bev.shape[1]):
+            stem = self.stem(bev[:, t])
+            stem_max = stem if stem_max is None else torch.maximum(stem_max, stem)
+            frames.append(first.convs(stem))
+        x = torch.stack(frames, dim=1)
+        if first.temporal is not None:
+            x = first.temporal(x)
+        return stem_max, x
 
     def _check_input(self, bev: torch.Tensor) -> None:
         check_bev_input("STPN", bev, self.num_frames, self.in_channels, 2 ** len(self.encoder))
