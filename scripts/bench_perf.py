@@ -19,7 +19,8 @@ all by default):
 - ``loader``: samples/s of the DataLoader alone (cached clips of the synthetic world) against the
   samples/s the training step consumes at the same grid.
 - ``streaming``: ``StreamingPredictor`` over a synthetic nuScenes-format scene at full
-  resolution: latency per sweep split into its stages.
+  resolution: latency per sweep split into its stages, in fresh processes with and without
+  ``utils.malloc.keep_freed_memory()``.
 - ``scaling``: latency (eager fp32 and the fast path) against grid size and frame count.
 - ``gpu``: the same inference and training comparison on CUDA when a GPU is present.
 
@@ -34,6 +35,7 @@ import functools
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -57,6 +59,7 @@ from motionnet_pl.models.heads import MotionNetHeads  # noqa: E402
 from motionnet_pl.models.motionnet import MotionNet  # noqa: E402
 from motionnet_pl.models.stpn import STPN  # noqa: E402
 from motionnet_pl.module import MotionNetModule  # noqa: E402
+from motionnet_pl.utils.malloc import keep_freed_memory  # noqa: E402
 
 # The inductor compile-worker pool keeps CPUs busy after a compile returns, which skews the
 # timings that follow on a 2-core machine: compile in-process instead.
@@ -305,8 +308,18 @@ def measure_train(size: int, rounds: int, device: torch.device) -> dict:
     return result
 
 
+def child_run(spec: dict) -> dict:
+    """Run in a fresh process: one streaming measurement, or the peak RSS of one inference
+    or training configuration (``child_memory``)."""
+    if spec["kind"] == "streaming":
+        if spec["keep_freed_memory"] and not keep_freed_memory():
+            raise RuntimeError("keep_freed_memory: not applied (no glibc mallopt)")
+        return measure_streaming(spec["sweeps"], spec["half"])
+    return child_memory(spec)
+
+
 def child_memory(spec: dict) -> dict:
-    """Run in a fresh process: peak RSS of one inference or training configuration."""
+    """Peak RSS of one inference or training configuration (in a fresh process)."""
     device = torch.device("cpu")
     base = vm_hwm_mib()
     if spec["kind"] == "infer":
@@ -349,6 +362,25 @@ def measure_memory(size: int) -> list[dict]:
             continue
         rows.append({**spec, **json.loads(proc.stdout.strip().splitlines()[-1])})
     return rows
+
+
+def measure_streaming_both(sweeps: int, half: float) -> dict | None:
+    """``measure_streaming`` in two fresh processes: glibc's malloc as it is, and after
+    ``utils.malloc.keep_freed_memory()`` (what ``motionnet-predict`` does)."""
+    if not (WORLD / "splits.json").is_file():
+        return None
+    out = {}
+    for name, keep in (("keep_freed_memory", True), ("glibc default", False)):
+        log(f"streaming: {name}")
+        spec = {"kind": "streaming", "sweeps": sweeps, "half": half, "keep_freed_memory": keep}
+        proc = subprocess.run(
+            [sys.executable, __file__, "--child", json.dumps(spec)],
+            capture_output=True, text=True, timeout=1800,
+        )  # fmt: skip
+        if proc.returncode != 0:
+            raise RuntimeError(f"streaming child ({name}) failed:\n{proc.stderr[-3000:]}")
+        out[name] = json.loads(proc.stdout.strip().splitlines()[-1])
+    return out
 
 
 def measure_loader(train_size: int, rounds: int) -> dict | None:
@@ -444,15 +476,19 @@ def measure_streaming(sweeps: int, half: float) -> dict | None:
     # Each push followed by one call of the plain fast network on a clip of the same size: the
     # network's own latency at the same moment (this shared host's speed drifts by up to 1.5x).
     bev = random_bev(1, grid.H)
-    results, plain = [], []
+    results, plain, faults = [], [], []
     for p, pose in loads:
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         results.append(sp.push(p, pose))
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
         t0 = time.perf_counter()
         sp.predict(bev)
         plain.append(time.perf_counter() - t0)
     steady = results[3:]
     stages = (*STAGES, "total")
     return {
+        "faults_median": statistics.median(faults[3:]),
+        "faults_max": max(faults[3:]),
         "plain_ms": median_ms(plain[3:]),
         "scene": scene["name"],
         "sweeps": len(steady),
@@ -637,19 +673,34 @@ def render(args, results: dict, started: str, load_start: str) -> str:
             "",
         ]
     if results.get("streaming"):
-        r = results["streaming"]
+        both = results["streaming"]
+        r = both["keep_freed_memory"]
         rows = [[s, f"{r['median_ms'][s]:.1f}", f"{r['p90_ms'][s]:.1f}"] for s in r["median_ms"]]
+        compare_headers = ["malloc", "total median ms", "total p90 ms", "network alone ms",
+                           "minor page faults per sweep, median / max"]  # fmt: skip
+        compare = [
+            [name, f"{v['median_ms']['total']:.1f}", f"{v['p90_ms']['total']:.1f}",
+             f"{v['plain_ms']:.1f}", f"{v['faults_median']:.0f} / {v['faults_max']:.0f}"]
+            for name, v in both.items()
+        ]  # fmt: skip
         lines += [
             f"### Streaming, one sweep in, prediction out ({r['grid']} x {r['grid']}, fast path)",
             "",
             f"`StreamingPredictor` over {r['sweeps']} sweeps of `{r['scene']}` (synthetic world, "
-            f"median {r['points']:.0f} points per sweep), after 3 warm-up sweeps. Target 50 ms. "
-            "Stage `model` is the network, jitter suppression and argmax in one compiled graph "
-            "(`FastPredictor.postprocessed`); `compensate` only builds the rigid transforms, "
-            "`occupancy` moves the points, drops the ego square and voxelises. After each push "
-            f"the plain fast network alone took {r['plain_ms']:.1f} ms (median, same run).",
+            f"median {r['points']:.0f} points per sweep), after 3 warm-up sweeps, in a fresh "
+            "process after `utils.malloc.keep_freed_memory()` (as `motionnet-predict`). Target "
+            "50 ms. Stage `model` is the network, jitter suppression and argmax in one compiled "
+            "graph (`FastPredictor.postprocessed`); `compensate` only builds the rigid "
+            "transforms, `occupancy` moves the points, drops the ego square and voxelises. "
+            f"After each push the plain fast network alone took {r['plain_ms']:.1f} ms "
+            "(median, same run).",
             "",
             table(["stage", "median ms", "p90 ms"], rows),
+            "",
+            "The same in a second fresh process with glibc's malloc left as it is (one after "
+            "the other, so the host's drift enters the comparison):",
+            "",
+            table(compare_headers, compare),
             "",
         ]
     if "scaling" in results:
@@ -708,7 +759,7 @@ def parse_args(argv):
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args.child:
-        print(json.dumps(child_memory(json.loads(args.child))))
+        print(json.dumps(child_run(json.loads(args.child))))
         return 0
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
     unknown = set(sections) - set(SECTIONS)
@@ -728,7 +779,7 @@ def main(argv=None) -> int:
         results["loader"] = measure_loader(args.size, max(args.rounds // 3, 2))
     if "streaming" in sections:
         sweeps, half = (8, 4.0) if args.quick else (40, 32.0)
-        results["streaming"] = measure_streaming(sweeps, half)
+        results["streaming"] = measure_streaming_both(sweeps, half)
     if "scaling" in sections:
         sizes = (16, 32, 64) if args.quick else (128, 256, 512)
         results["scaling"] = measure_scaling(sizes, range(2, 8), max(args.rounds // 3, 2))

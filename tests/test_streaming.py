@@ -106,14 +106,19 @@ def test_bad_input_named():
         sp.push(np.zeros((4, 3)), np.eye(3))
 
 
-def test_predict_cli_writes_npz_and_gif(mini_nuscenes, tmp_path):
+def test_predict_cli_writes_npz_and_gif(mini_nuscenes, tmp_path, monkeypatch):
+    from motionnet_pl import predict
     from motionnet_pl.data.nuscenes import NuScenesReader
-    from motionnet_pl.predict import main
 
+    # The CLI keeps freed memory (process-wide): record the call instead of changing pytest's.
+    calls = []
+    monkeypatch.setattr(predict, "keep_freed_memory", lambda: calls.append(1) or True)
     out = tmp_path / "pred"
     argv = ["--root", str(mini_nuscenes.root), "--random-init", "--out", str(out)]
     argv += ["--half-extent", "4", "--precision", "fp32", "--no-compile", "--max-sweeps", "3"]
-    assert main(argv) == 0
+    assert predict.main(argv) == 0
+    assert calls == [1]
+    assert predict.build_parser().parse_args([*argv, "--release-memory"]).release_memory
     with np.load(out / "predictions.npz", allow_pickle=False) as z:
         sweeps = NuScenesReader(mini_nuscenes.root).lidar_sweeps(mini_nuscenes.scene_token)[:3]
         assert list(z["token"]) == [sd["token"] for sd in sweeps]

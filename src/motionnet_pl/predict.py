@@ -33,6 +33,7 @@ import numpy as np
 
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.inference import STAGES, StreamingPrediction, StreamingPredictor
+from motionnet_pl.utils.malloc import keep_freed_memory
 
 
 def render_gif(
@@ -121,6 +122,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=5.0)
     p.add_argument("--no-video", action="store_true")
     p.add_argument("--all-steps", action="store_true", help="also save all 20 steps (float16)")
+    p.add_argument(
+        "--release-memory",
+        action="store_true",
+        help="leave glibc malloc as it is (default: keep freed memory, utils.malloc)",
+    )
     return p
 
 
@@ -134,6 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     half = float(args.half_extent)
     grid = Grid(x_range=(-half, half), y_range=(-half, half))
     net = load_network(None if args.random_init else args.ckpt)
+    if not args.release_memory:
+        # The same buffers every sweep: keep them instead of page-faulting them in again.
+        keep_freed_memory()
     predictor = StreamingPredictor(
         net,
         grid=grid,
