@@ -89,19 +89,19 @@ INFER_CONFIGS: dict[str, dict] = {
                           frame_by_frame=False),
     "compile + bf16": dict(fold_bn=False, channels_last=False, compile=True, precision="bf16",
                            frame_by_frame=False),
-    "all but frame by frame": dict(fold_bn=True, channels_last=True, compile=True,
-                                   precision="bf16", frame_by_frame=False),
-    "all (fold + CL + frames + compile + bf16)": dict(
-        fold_bn=True, channels_last=True, compile=True, precision="bf16", frame_by_frame=True
+    "all (fold + CL + compile + bf16)": dict(
+        fold_bn=True, channels_last=True, compile=True, precision="bf16", frame_by_frame=False
     ),
+    "all + frame by frame": dict(fold_bn=True, channels_last=True, compile=True,
+                                 precision="bf16", frame_by_frame=True),
     "all, fp32": dict(fold_bn=True, channels_last=True, compile=True, precision="fp32",
-                      frame_by_frame=True),
+                      frame_by_frame=False),
     "fold + CL + bf16, no compile": dict(
-        fold_bn=True, channels_last=True, compile=False, precision="bf16", frame_by_frame=True
+        fold_bn=True, channels_last=True, compile=False, precision="bf16", frame_by_frame=False
     ),
 }  # fmt: skip
 NO_COMPILE = "fold + CL + bf16, no compile"
-FAST = "all (fold + CL + frames + compile + bf16)"
+FAST = "all (fold + CL + compile + bf16)"
 TRAIN_CONFIGS: dict[str, dict] = {
     "eager fp32": dict(bf16=False, channels_last=False, compile=False),
     "bf16 autocast": dict(bf16=True, channels_last=False, compile=False),
@@ -430,7 +430,7 @@ def latest_checkpoint() -> Path | None:
 ACCURACY_CONFIGS: dict[str, dict | None] = {
     "eager fp32 (training forward)": None,
     "fast fp32 (fold + CL + compile)": {"precision": "fp32"},
-    "fast bf16 (fold + CL + frames + compile + bf16)": {"precision": "bf16"},
+    "fast bf16 (fold + CL + compile + bf16)": {"precision": "bf16"},
 }
 
 

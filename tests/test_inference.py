@@ -116,12 +116,11 @@ def test_fp32_fast_path_matches_eager():
 
 def test_compile_for_inference_sets_frame_by_frame_on_the_copy_only():
     model = _random_bn_model()
-    fast = compile_for_inference(model, precision="fp32", compile=False)
-    assert fast.settings.frame_by_frame and fast.module.backbone.frame_by_frame
-    assert fast.module.backbone.runs_frame_by_frame
-    assert model.backbone.frame_by_frame is False  # the caller's model is left as it was
-    plain = compile_for_inference(model, precision="fp32", compile=False, frame_by_frame=False)
+    plain = compile_for_inference(model, precision="fp32", compile=False)
     assert not plain.settings.frame_by_frame and not plain.module.backbone.frame_by_frame
+    fast = compile_for_inference(model, precision="fp32", compile=False, frame_by_frame=True)
+    assert fast.settings.frame_by_frame and fast.module.backbone.runs_frame_by_frame
+    assert model.backbone.frame_by_frame is False  # the caller's model is left as it was
     bev = _bev(batch=2)
     torch.testing.assert_close(fast(bev).disp, plain(bev).disp, rtol=0, atol=1e-6)
 

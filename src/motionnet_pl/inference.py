@@ -238,7 +238,7 @@ def compile_for_inference(
     fold_bn: bool = True,
     compile: bool = True,
     device: str | torch.device | None = None,
-    frame_by_frame: bool | None = None,
+    frame_by_frame: bool = False,
 ) -> FastPredictor:
     """Prepare a copy of ``model`` (``bev [B, T, Z, H, W] -> MotionNetOutput``) for inference.
 
@@ -254,9 +254,10 @@ def compile_for_inference(
             With inductor, freezing (weights as constants, prepacked for oneDNN) is on.
         device: where to run; default: where the model's parameters are.
         frame_by_frame: set ``frame_by_frame`` on every submodule that has the attribute
-            (``STPN``: the stem and the first level one frame at a time, same values; with the
-            other options about 10 % faster on this CPU, where each frame's maps then stay in
-            cache, BENCHMARKS.md). ``None`` (default): on for CPUs, off on other devices.
+            (``STPN``: the stem and the first level one frame at a time, same values). On this
+            shared 2-core host it is 8-17 % slower while the host is quiet and about 10 %
+            faster while other tenants contend for its caches (BENCHMARKS.md), so it is off by
+            default: a dedicated deployment machine is the quiet case.
 
     Tolerances (tests/test_inference.py): fp32 with every option within 1e-4 absolute of
     eager fp32 on the motion output; bf16 within a few 1e-2 on logits and motion of a
@@ -274,8 +275,6 @@ def compile_for_inference(
         p.requires_grad_(False)
     if channels_last:
         to_channels_last(module)
-    if frame_by_frame is None:
-        frame_by_frame = device.type == "cpu"
     for sub in module.modules():
         if hasattr(sub, "frame_by_frame"):
             sub.frame_by_frame = bool(frame_by_frame)

@@ -168,7 +168,7 @@ class InferenceSchema:
     channels_last: bool = True
     fold_bn: bool = True
     compile: bool = True
-    frame_by_frame: bool | None = None
+    frame_by_frame: bool = False
 
 
 @dataclass

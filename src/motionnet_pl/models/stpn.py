@@ -91,13 +91,14 @@ class STPN(nn.Module):
     ``forward(bev [B, T, Z, H, W]) -> [B, channels[0], H, W]``; H and W must be divisible by
     ``2 ** len(temporal_kernels)``.
 
-    ``frame_by_frame`` (attribute, default False; ``inference.compile_for_inference`` sets it):
-    in eval mode, run the frames one at a time through the stem and the first level's 2D convs
-    and keep the stem's temporal max as a running maximum, instead of one batch of B * T
-    frames. The values are the same (eval-mode BatchNorm uses its running statistics, so no
-    frame sees another); on the CPU it is faster, as each frame's maps stay in cache and the
-    stacked full-resolution stem output is never written (BENCHMARKS.md). It has no effect in
-    training mode, with early-fusion blocks, or when the first level is not an STC block.
+    ``frame_by_frame`` (attribute, default False; ``compile_for_inference(frame_by_frame=True)``
+    sets it): in eval mode, run the frames one at a time through the stem and the first level's
+    2D convs and keep the stem's temporal max as a running maximum, instead of one batch of
+    B * T frames. The values are the same (eval-mode BatchNorm uses its running statistics, so
+    no frame sees another). Each frame's maps then stay in cache and the stacked
+    full-resolution stem output is never written: faster on a CPU whose caches other processes
+    contend for, slower on a quiet one (BENCHMARKS.md). It has no effect in training mode, with
+    early-fusion blocks, or when the first level is not an STC block.
     """
 
     def __init__(
