@@ -74,32 +74,23 @@ OCCUPANCY = 0.008  # share of occupied voxels of a nuScenes sweep (SPEC section 
 WORLD = ROOT / "data_cache" / "synthetic" / "world_s0_n8"
 LOADER_CACHE = ROOT / "data_cache" / "synthetic" / "world_s0_n8_cache" / "f5_g16.0"
 
+EAGER: dict = dict(fold_bn=False, channels_last=False, compile=False, precision="fp32",
+                   frame_by_frame=False)  # fmt: skip
+"""``compile_for_inference`` arguments of plain eager fp32; each row below names its changes."""
+ALL: dict = {**EAGER, "fold_bn": True, "channels_last": True, "compile": True, "precision": "bf16"}
 INFER_CONFIGS: dict[str, dict] = {
-    "eager fp32": dict(fold_bn=False, channels_last=False, compile=False, precision="fp32",
-                       frame_by_frame=False),
-    "BN fold": dict(fold_bn=True, channels_last=False, compile=False, precision="fp32",
-                    frame_by_frame=False),
-    "channels-last": dict(fold_bn=False, channels_last=True, compile=False, precision="fp32",
-                          frame_by_frame=False),
-    "frame by frame": dict(fold_bn=False, channels_last=False, compile=False, precision="fp32",
-                           frame_by_frame=True),
-    "torch.compile": dict(fold_bn=False, channels_last=False, compile=True, precision="fp32",
-                          frame_by_frame=False),
-    "bf16 autocast": dict(fold_bn=False, channels_last=False, compile=False, precision="bf16",
-                          frame_by_frame=False),
-    "compile + bf16": dict(fold_bn=False, channels_last=False, compile=True, precision="bf16",
-                           frame_by_frame=False),
-    "all (fold + CL + compile + bf16)": dict(
-        fold_bn=True, channels_last=True, compile=True, precision="bf16", frame_by_frame=False
-    ),
-    "all + frame by frame": dict(fold_bn=True, channels_last=True, compile=True,
-                                 precision="bf16", frame_by_frame=True),
-    "all, fp32": dict(fold_bn=True, channels_last=True, compile=True, precision="fp32",
-                      frame_by_frame=False),
-    "fold + CL + bf16, no compile": dict(
-        fold_bn=True, channels_last=True, compile=False, precision="bf16", frame_by_frame=False
-    ),
-}  # fmt: skip
+    "eager fp32": EAGER,
+    "BN fold": {**EAGER, "fold_bn": True},
+    "channels-last": {**EAGER, "channels_last": True},
+    "frame by frame": {**EAGER, "frame_by_frame": True},
+    "torch.compile": {**EAGER, "compile": True},
+    "bf16 autocast": {**EAGER, "precision": "bf16"},
+    "compile + bf16": {**EAGER, "compile": True, "precision": "bf16"},
+    "all (fold + CL + compile + bf16)": ALL,
+    "all + frame by frame": {**ALL, "frame_by_frame": True},
+    "all, fp32": {**ALL, "precision": "fp32"},
+    "fold + CL + bf16, no compile": {**ALL, "compile": False},
+}
 NO_COMPILE = "fold + CL + bf16, no compile"
 FAST = "all (fold + CL + compile + bf16)"
 TRAIN_CONFIGS: dict[str, dict] = {
@@ -353,15 +344,30 @@ def measure_memory(size: int) -> list[dict]:
     rows = []
     for spec in specs:
         log(f"memory: {spec}")
-        proc = subprocess.run(
-            [sys.executable, __file__, "--child", json.dumps(spec)],
-            capture_output=True, text=True, timeout=1800,
-        )  # fmt: skip
-        if proc.returncode != 0:
-            rows.append({**spec, "error": proc.stderr.strip().splitlines()[-1:]})
-            continue
-        rows.append({**spec, **json.loads(proc.stdout.strip().splitlines()[-1])})
+        try:
+            rows.append({**spec, **run_child(spec)})
+        except ChildFailed as err:
+            rows.append({**spec, "error": err.stderr.strip().splitlines()[-1:]})
     return rows
+
+
+class ChildFailed(RuntimeError):
+    """A ``--child`` run exited non-zero; ``stderr`` is its error output."""
+
+    def __init__(self, spec: dict, stderr: str):
+        super().__init__(f"child {spec} failed:\n{stderr[-3000:]}")
+        self.stderr = stderr
+
+
+def run_child(spec: dict) -> dict:
+    """``child_run(spec)`` in a fresh process (this script with ``--child``): its JSON result."""
+    proc = subprocess.run(
+        [sys.executable, __file__, "--child", json.dumps(spec)],
+        capture_output=True, text=True, timeout=1800,
+    )  # fmt: skip
+    if proc.returncode != 0:
+        raise ChildFailed(spec, proc.stderr)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def measure_streaming_both(sweeps: int, half: float) -> dict | None:
@@ -373,13 +379,7 @@ def measure_streaming_both(sweeps: int, half: float) -> dict | None:
     for name, keep in (("keep_freed_memory", True), ("glibc default", False)):
         log(f"streaming: {name}")
         spec = {"kind": "streaming", "sweeps": sweeps, "half": half, "keep_freed_memory": keep}
-        proc = subprocess.run(
-            [sys.executable, __file__, "--child", json.dumps(spec)],
-            capture_output=True, text=True, timeout=1800,
-        )  # fmt: skip
-        if proc.returncode != 0:
-            raise RuntimeError(f"streaming child ({name}) failed:\n{proc.stderr[-3000:]}")
-        out[name] = json.loads(proc.stdout.strip().splitlines()[-1])
+        out[name] = run_child(spec)
     return out
 
 
