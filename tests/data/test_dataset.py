@@ -135,7 +135,8 @@ def test_datamodule_generates_preprocesses_and_batches(tmp_path):
     dm = MotionNetDataModule(
         cache_dir=str(tmp_path / "cache"),
         root=str(tmp_path / "world"),
-        # 3.5 s: 71 sweeps, the train scene has pairs (30, 31) and (40, 41), val clips 30, 50.
+        # 3.5 s: 71 sweeps, the train scene has pairs (30, 31) and (40, 41), val clip 40 (the
+        # release walk: keyframes 0, 20, 40, 60 of which only 40 has 24 back and 20 forward).
         synthetic={"num_scenes": 2, "duration_s": 3.5, "seed": 0, "splits": (0.5, 0.5, 0.0)},
         grid=grid,
         batch_size=2,
@@ -147,7 +148,7 @@ def test_datamodule_generates_preprocesses_and_batches(tmp_path):
     dm.prepare_data()
     assert (tmp_path / "world" / "v1.0-trainval" / "scene.json").is_file()
     dm.setup("fit")
-    assert [len(dm.datasets[s]) for s in ("train", "val", "test")] == [2, 2, 0]
+    assert [len(dm.datasets[s]) for s in ("train", "val", "test")] == [2, 1, 0]
     batch = next(iter(dm.train_dataloader()))
     keys = {"bev", "disp", "valid", "cat", "non_empty", "instance", "state", "sensor_to_global"}
     assert set(batch) == keys | {"clip_id", "pair"}
@@ -161,7 +162,7 @@ def test_datamodule_generates_preprocesses_and_batches(tmp_path):
     assert not batch["valid"][~batch["non_empty"][:, None].expand_as(batch["valid"])].any()
     assert batch["non_empty"].sum() > 0
     val = next(iter(dm.val_dataloader()))
-    assert val["clip_id"] == ["synth-0001_0030"] and "pair" not in val
+    assert val["clip_id"] == ["synth-0001_0040"] and "pair" not in val
     dm.prepare_data()  # resumable: a second call rebuilds nothing and keeps the manifest
     MotionNetDataModule(cache_dir=str(tmp_path / "cache"), grid=grid).setup()
     with pytest.raises(CacheError, match="num_frames=5, requested 3"):

@@ -2,7 +2,9 @@
 
 The world: 2 scenes of 3.5 s = 71 sweeps (indices 0..70), keyframes every 10 sweeps (0, 10, ..,
 70). Train (history 30, 20 future + 1 for the pair): keyframes 29 <= s <= 49 -> 30, 40, two
-pairs (30, 31), (40, 41). Val (history 25, stride 2): 24 <= s <= 50 -> 30, 40, 50 -> 30, 50.
+pairs (30, 31), (40, 41). Val (history 25, stride 2): the release's walk takes every other
+keyframe from the scene's first (0, 20, 40, 60) and keeps 24 <= s <= 50 -> 40 only: the first
+usable keyframe (30, number 3) is odd, so it is not a val clip.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from motionnet_pl.data.synth import generate_dataset
 GRID = Grid(x_range=(-16, 16), y_range=(-16, 16))  # H = W = 128, Z = 13
 TRAIN_CLIPS = ["synth-0000_0030", "synth-0000_0040"]
 TRAIN_PAIRS = [["synth-0000_0030", "synth-0000_0031"], ["synth-0000_0040", "synth-0000_0041"]]
-VAL_CLIPS = ["synth-0001_0030", "synth-0001_0050"]
+VAL_CLIPS = ["synth-0001_0040"]
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +59,8 @@ def _mtimes(out):
 def test_clip_indices_rule():
     sweeps = [{"is_key_frame": i % 10 == 0} for i in range(100)]  # keyframes 0, 10, .., 90
     assert clip_indices(sweeps, 30, 20, 1, pair=True) == [30, 40, 50, 60, 70]  # s + 21 <= 99
-    assert clip_indices(sweeps, 25, 20, 2, pair=False) == [30, 50, 70]  # 24 <= s <= 79
+    # Every other keyframe from the first (0, 20, 40, 60, 80), then 24 <= s <= 79.
+    assert clip_indices(sweeps, 25, 20, 2, pair=False) == [40, 60]
     assert clip_indices(sweeps[:50], 30, 20, 1, pair=True) == []
 
 
@@ -76,7 +79,7 @@ def test_manifest_lists_clips_and_pairs(built):
             path = cache.clip_path(out, split, cid)
             assert digest == hashlib.sha256(path.read_bytes()).hexdigest()
     assert manifest["counts"]["train"] == {"scenes": 1, "clips": 2, "pairs": 2}
-    assert manifest["counts"]["val"] == {"scenes": 1, "clips": 2, "pairs": 0}
+    assert manifest["counts"]["val"] == {"scenes": 1, "clips": 1, "pairs": 0}
     assert manifest["skipped"] == [] and manifest["counts"]["skipped"] == 0
     assert manifest["config"]["num_frames"] == 5 and manifest["config"]["grid"] == GRID.to_dict()
     assert json.loads((out / "manifest.json").read_text()) == manifest
@@ -173,23 +176,25 @@ def test_damaged_clips_are_rebuilt(root, built):
 def test_bad_sweep_file_is_a_counted_skip_or_raises(root, tmp_path):
     reader = NuScenesReader(root)
     sweeps = reader.lidar_sweeps(reader.scene_by_name("synth-0001")["token"])
-    bad = root / sweeps[50]["filename"]  # the current sweep of val clip synth-0001_0050
+    bad = root / sweeps[40]["filename"]  # the current sweep of val clip synth-0001_0040
     data = bad.read_bytes()
     splits = {"val": ["synth-0001"]}
     try:
         bad.write_bytes(data[:-3])
         manifest = preprocess(root, tmp_path, grid=GRID, splits=splits, progress=False)
-        assert manifest["splits"]["val"]["clips"] == ["synth-0001_0030"]
+        assert manifest["splits"]["val"]["clips"] == []
         assert manifest["counts"]["skipped"] == 1
         (skip,) = manifest["skipped"]
-        assert skip["item"] == "synth-0001_0050"
+        assert skip["item"] == "synth-0001_0040"
         assert bad.name in skip["reason"] and "truncated" in skip["reason"]
-        assert _npz_files(tmp_path) == ["val/synth-0001/synth-0001_0030.npz"]
+        assert _npz_files(tmp_path) == []
         with pytest.raises(PointCloudError, match=bad.name):
             preprocess(root, tmp_path, grid=GRID, splits=splits, progress=False, on_error="raise")
-        assert cache.is_valid_clip(cache.clip_path(tmp_path, "val", "synth-0001_0030"))
+        assert _npz_files(tmp_path) == []
     finally:
         bad.write_bytes(data)
+    manifest = preprocess(root, tmp_path, grid=GRID, splits=splits, progress=False)
+    assert manifest["splits"]["val"]["clips"] == VAL_CLIPS
 
 
 def test_short_and_absent_scenes_are_reported(root, tmp_path):
@@ -227,7 +232,7 @@ def test_two_workers_give_the_same_cache(root, built, tmp_path):
     _, manifest = built
     again = preprocess(root, tmp_path, grid=GRID, workers=2, progress=False)
     assert again["splits"] == manifest["splits"] and again["skipped"] == []
-    a = cache.read_clip(cache.clip_path(tmp_path, "val", "synth-0001_0050"))
-    b = cache.read_clip(cache.clip_path(built[0], "val", "synth-0001_0050"))
+    a = cache.read_clip(cache.clip_path(tmp_path, "val", "synth-0001_0040"))
+    b = cache.read_clip(cache.clip_path(built[0], "val", "synth-0001_0040"))
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)

@@ -245,18 +245,16 @@ def clip_indices(
 ) -> list[int]:
     """Sweep indices of the current sweeps of a scene's clips.
 
-    Keyframes with ``history`` sweeps back (including the current) and ``future_steps`` forward
-    (``future_steps + 1`` for a pair, whose second clip is one sweep later); every ``stride``-th
-    of those is kept, starting with the first.
+    The release's walk: every ``stride``-th keyframe counted from the scene's first keyframe
+    (0, 2, 4, ... for ``stride`` 2), kept when it has ``history`` sweeps back (including the
+    current) and ``future_steps`` forward (``future_steps + 1`` for a pair, whose second clip
+    is one sweep later). Keyframes without enough sweeps are skipped, not replaced by the next
+    one, so the stride's phase never shifts.
     """
     n = len(sweeps)
     need = future_steps + (1 if pair else 0)
-    keys = [
-        i
-        for i, sd in enumerate(sweeps)
-        if sd.get("is_key_frame", False) and i >= history - 1 and i + need <= n - 1
-    ]
-    return keys[::stride]
+    keys = [i for i, sd in enumerate(sweeps) if sd.get("is_key_frame", False)]
+    return [i for i in keys[::stride] if i >= history - 1 and i + need <= n - 1]
 
 
 def clip_id(scene_name: str, index: int) -> str:
