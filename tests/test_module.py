@@ -206,3 +206,81 @@ def test_test_loop_can_run_the_deployment_path():
     for key, value in results[0].items():
         if key != "s_per_clip":
             assert results[1][key] == pytest.approx(value, abs=1e-5, nan_ok=True), key
+
+
+def _pair_batch(b: int = 2) -> dict:
+    """``b`` train pairs of 16 x 16 clips, float64; an instance in both clips of each pair."""
+    first, second = tiny_batch(b), tiny_batch(b)
+    g = torch.Generator().manual_seed(1)
+    second["bev"] = (torch.rand(second["bev"].shape, generator=g) > 0.9).float()
+    for clip in (first, second):
+        clip["instance"][:, 4:8, 4:8] = 3
+        for key in ("bev", "disp", "cat"):
+            clip[key] = clip[key].double()
+    first["pair"] = second
+    return first
+
+
+def test_a_pair_batch_is_one_forward_of_2b_clips():
+    """Base terms over both clips concatenated, L_ft on the halves, one BatchNorm update."""
+    import copy
+
+    from motionnet_pl.data.dataset import concat_clips
+    from motionnet_pl.losses.consistency import ForegroundTemporalLoss
+
+    def terms():
+        return [ClassificationLoss(), StateLoss(), MotionLoss(), ForegroundTemporalLoss()]
+
+    torch.manual_seed(0)
+    module = make_module(terms()).double().train()
+    reference = copy.deepcopy(module.net)
+    batch = _pair_batch()
+
+    loss = module.training_step(batch, 0)
+    loss.backward()
+
+    joint = concat_clips(batch, batch["pair"])
+    assert joint["bev"].shape[0] == 4 and joint["clip_id"] == ["c0", "c1", "c0", "c1"]
+    out = reference(joint["bev"])
+    first, second = out.split(2)
+    base, fg = terms()[:3], ForegroundTemporalLoss()
+    want = sum(t.weight * t(out, joint) for t in base)
+    want = want + fg.weight * fg(first, {**batch, "pair": {**batch["pair"], "outputs": second}})
+    want.backward()
+
+    assert loss.item() == pytest.approx(want.item(), rel=1e-12)
+    for (name, p), q in zip(module.net.named_parameters(), reference.parameters(), strict=True):
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-10, atol=1e-12, msg=name)
+    bns = [m for m in module.net.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    ref_bns = [m for m in reference.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    assert bns and all(m.num_batches_tracked.item() == 1 for m in bns)
+    for m, r in zip(bns, ref_bns, strict=True):
+        torch.testing.assert_close(m.running_mean, r.running_mean)
+        torch.testing.assert_close(m.running_var, r.running_var)
+
+
+def test_a_pair_term_without_pairs_is_an_error():
+    from motionnet_pl.losses.consistency import ForegroundTemporalLoss
+
+    module = make_module([MotionLoss(), ForegroundTemporalLoss()])
+    with pytest.raises(ValueError, match="data.pairs=true"):
+        module.training_step(tiny_batch(), 0)
+
+
+def test_mgda_balances_the_tasks_of_the_same_2b_batch():
+    from motionnet_pl.losses.consistency import ForegroundTemporalLoss
+    from motionnet_pl.optim.mgda import MGDA
+
+    seen = []
+
+    class Recording(MGDA):
+        def combine(self, tasks, shared):
+            seen.append([tuple(f.shape) for f in shared])
+            return super().combine(tasks, shared)
+
+    terms = [ClassificationLoss(), MotionLoss(), ForegroundTemporalLoss()]
+    module = make_module(terms, mgda=Recording(fixed_tasks=["fg_temporal"])).double().train()
+    module.training_step(_pair_batch(), 0).backward()
+    assert seen == [[(4, 32, 16, 16)]]  # one shared feature map of all 2B clips
+    bns = [m for m in module.net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert all(m.num_batches_tracked.item() == 1 for m in bns)

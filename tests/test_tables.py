@@ -26,26 +26,30 @@ CONSISTENCY = {
 }
 WEIGHTS = {"spatial": 15.0, "fg_temporal": 2.5, "bg_temporal": 0.1}
 
-# row -> (model target suffix, loss terms, MGDA on, max_epochs, lr)
+# row -> (model target suffix, loss terms, MGDA on, max_epochs, lr, milestones, pairs):
+# the release's four schedules (SPEC section 4).
+SINGLE = (45, 0.002, [10, 20, 30, 40], False)
+PAIRS = (45, 0.0016, [10, 20, 30, 40], True)
 TABLE1 = {
-    "t1_static": ("static.StaticModel", BASE, False, 45, 0.0016),
-    "t1_lstm": ("motionnet.MotionNet", BASE, False, 45, 0.0016),
-    "t1_motionnet": ("motionnet.MotionNet", BASE, False, 45, 0.0016),
-    "t1_spatial": ("motionnet.MotionNet", BASE | {"spatial"}, False, 45, 0.0016),
-    "t1_fg_temporal": ("motionnet.MotionNet", BASE | {"fg_temporal"}, False, 45, 0.0016),
-    "t1_bg_temporal": ("motionnet.MotionNet", BASE | {"bg_temporal"}, False, 45, 0.0016),
-    "t1_all": ("motionnet.MotionNet", ALL, False, 45, 0.0016),
-    "t1_mgda": ("motionnet.MotionNet", BASE, True, 70, 0.002),
-    "t1_all_mgda": ("motionnet.MotionNet", ALL, True, 70, 0.002),
+    "t1_static": ("static.StaticModel", BASE, False, *SINGLE),
+    "t1_lstm": ("motionnet.MotionNet", BASE, False, *SINGLE),
+    "t1_motionnet": ("motionnet.MotionNet", BASE, False, *SINGLE),
+    "t1_spatial": ("motionnet.MotionNet", BASE | {"spatial"}, False, *PAIRS),
+    "t1_fg_temporal": ("motionnet.MotionNet", BASE | {"fg_temporal"}, False, *PAIRS),
+    "t1_bg_temporal": ("motionnet.MotionNet", BASE | {"bg_temporal"}, False, *PAIRS),
+    "t1_all": ("motionnet.MotionNet", ALL, False, *PAIRS),
+    "t1_mgda": ("motionnet.MotionNet", BASE, True, 70, 0.002, [20, 40, 50, 65], False),
+    "t1_all_mgda": ("motionnet.MotionNet", ALL, True, 70, 0.002, [20, 40, 50, 60], True),
 }
-# row -> (state head, relative offsets, J.S. with class, J.S. with state); the paper's Table 6
+# row -> (state head, relative offsets, J.S. with class, J.S. with state, J.S. min norm);
+# the paper's Table 6. In the release one switch turns all three J.S. rules on or off.
 TABLE6 = {
-    "t6_1": (False, True, True, False),
-    "t6_2": (True, False, True, True),
-    "t6_3": (True, True, False, False),
-    "t6_4": (True, True, True, False),
-    "t6_5": (True, True, False, True),
-    "t6_6": (True, True, True, True),
+    "t6_1": (False, True, True, False, 0.2),
+    "t6_2": (True, False, True, True, 0.2),
+    "t6_3": (True, True, False, False, None),
+    "t6_4": (True, True, True, False, 0.2),
+    "t6_5": (True, True, False, True, 0.2),
+    "t6_6": (True, True, True, True, 0.2),
 }
 
 
@@ -73,8 +77,22 @@ def test_table1_sweeps_every_row():
 
 @pytest.mark.parametrize("row", list(TABLE1))
 def test_table1_row_composes_to_its_settings(row):
-    model, terms, mgda, epochs, lr = TABLE1[row]
+    model, terms, mgda, epochs, lr, milestones, pairs = TABLE1[row]
     cfg = compose_row("paper_table1", row)
+    assert list(cfg.optim.scheduler.milestones) == milestones
+    assert cfg.data.pairs == pairs
+    assert cfg.test_checkpoint == "last"  # the release tests the last epoch's model
+    # The resolved optimizer and scheduler: the release's sequence, each decay one epoch early.
+    opt = instantiate(cfg.optim.optimizer)(params=[torch.nn.Parameter(torch.zeros(1))])
+    sched = instantiate(cfg.optim.scheduler)(optimizer=opt)
+    rates = []
+    for _ in range(epochs):
+        rates.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    want = [lr * 0.5 ** sum(m <= k + 1 for m in milestones) for k in range(epochs)]
+    assert rates == pytest.approx(want, rel=1e-12)
+    assert rates[milestones[0] - 2] == lr and rates[milestones[0] - 1] == pytest.approx(lr / 2)
     assert cfg.model._target_ == f"motionnet_pl.models.{model}"
     assert live_terms(cfg) == terms
     for name in terms - BASE:
@@ -83,7 +101,6 @@ def test_table1_row_composes_to_its_settings(row):
     assert ("mgda" in cfg.optim) == mgda
     if mgda:
         assert cfg.optim.mgda.task_weights.cls == 2.0
-        assert list(cfg.optim.scheduler.milestones) == [20, 40, 50, 60]
     assert cfg.trainer.max_epochs == epochs
     assert cfg.optim.optimizer.lr == lr
     assert cfg.logger.tags.table == "1" and cfg.logger.tags.row == cfg.method_name
@@ -100,8 +117,12 @@ def test_table6_sweeps_every_row():
 
 @pytest.mark.parametrize("row", list(TABLE6))
 def test_table6_row_composes_to_its_settings(row):
-    state_head, relative, js_cls, js_state = TABLE6[row]
+    state_head, relative, js_cls, js_state, min_norm = TABLE6[row]
     cfg = compose_row("paper_table6", row)
+    assert cfg.postprocess.min_norm == min_norm
+    assert list(cfg.optim.scheduler.milestones) == SINGLE[2] and not cfg.data.pairs
+    assert cfg.optim.optimizer.lr == SINGLE[1] and cfg.trainer.max_epochs == SINGLE[0]
+    assert cfg.optim.scheduler.timing == "release" and cfg.test_checkpoint == "last"
     assert cfg.model.heads.get("use_state", True) == state_head
     assert ("state" in live_terms(cfg)) == state_head
     assert cfg.model.heads.get("relative", True) == relative
@@ -110,6 +131,21 @@ def test_table6_row_composes_to_its_settings(row):
     assert cfg.logger.tags.table == "6" and cfg.logger.tags.row == cfg.method_name
     assert cfg.table == "6" and cfg.row == cfg.method_name
     assert "mgda" not in cfg.optim
+
+
+def test_the_row_without_jitter_suppression_zeroes_nothing():
+    from motionnet_pl.postprocess import suppress_jitter
+
+    cfg = compose_row("paper_table6", "t6_3")
+    disp = torch.full((1, 20, 2, 4, 4), 0.001)  # 1 s norm 0.028 m: <= 0.2 m, all background
+    cls = torch.zeros(1, 5, 4, 4)
+    cls[:, 0] = 1.0
+    state = torch.zeros(1, 2, 4, 4)
+    state[:, 0] = 1.0
+    kept = suppress_jitter(disp.cumsum(1), cls, state, **cfg.postprocess)
+    torch.testing.assert_close(kept, disp.cumsum(1))
+    on = compose_row("paper_table6", "t6_6")
+    assert not suppress_jitter(disp.cumsum(1), cls, state, **on.postprocess).any()
 
 
 def test_direct_regression_row_builds_a_head_that_is_not_cumulated():

@@ -10,6 +10,12 @@ defaults:
 
 task_name: paper_table1
 
+# The release's protocol (README "Paper rows"): its scheduler timing, the last epoch's model.
+optim:
+  scheduler:
+    timing: release
+test_checkpoint: last
+
 logger:
   experiment_name: motionnet-paper-table1
 

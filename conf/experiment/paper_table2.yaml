@@ -22,3 +22,9 @@ logger:
   tags:
     table: ${table}
     row: ${row}
+
+# The release's protocol (README "Paper rows"): its scheduler timing, the last epoch's model.
+optim:
+  scheduler:
+    timing: release
+test_checkpoint: last

@@ -17,3 +17,9 @@ logger:
   tags:
     table: "3"
     row: ${hydra:runtime.choices.row/table3}
+
+# The release's protocol (README "Paper rows"): its scheduler timing, the last epoch's model.
+optim:
+  scheduler:
+    timing: release
+test_checkpoint: last

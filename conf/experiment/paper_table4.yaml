@@ -19,3 +19,9 @@ logger:
   tags:
     table: "4"
     row: ${hydra:runtime.choices.row/table4}
+
+# The release's protocol (README "Paper rows"): its scheduler timing, the last epoch's model.
+optim:
+  scheduler:
+    timing: release
+test_checkpoint: last

@@ -11,6 +11,12 @@ defaults:
 
 task_name: paper_table6
 
+# The release's protocol (README "Paper rows"): its scheduler timing, the last epoch's model.
+optim:
+  scheduler:
+    timing: release
+test_checkpoint: last
+
 logger:
   experiment_name: motionnet-paper-table6
 

@@ -2,7 +2,10 @@
 # Table 1 of the paper, row "MotionNet + {L} + MGDA".
 defaults:
   - override /loss: all
-  - override /optim: mgda
+  - override /optim: mgda_pairs
+
+data:
+  pairs: true          # pairs as one batch of 2B clips, MGDA schedule of pairs
 
 trainer:
   max_epochs: 70

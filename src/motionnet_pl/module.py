@@ -1,9 +1,10 @@
 """The LightningModule: wraps a network, sums the loss terms it is given, evaluates.
 
 It knows no specific loss term: each term is an object with ``name``, ``weight`` and
-``__call__(outputs, batch)`` (see ``motionnet_pl.losses.base``). Terms that set
-``needs_pair`` get the second clip of a train pair in ``batch["pair"]`` with its predictions
-in ``batch["pair"]["outputs"]``.
+``__call__(outputs, batch)`` (see ``motionnet_pl.losses.base``). With train pairs the two clips
+of every pair go through the network as one batch of 2B (SPEC section 4): the base terms see
+all 2B clips, and the terms that set ``needs_pair`` get clip 1's half with the second clip in
+``batch["pair"]`` and its predictions in ``batch["pair"]["outputs"]``.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import lightning as L
 import torch
 from torch import nn
 
+from motionnet_pl.data.dataset import concat_clips
 from motionnet_pl.metrics import MotionNetMetrics
 from motionnet_pl.models.layout import bev_channels_last, to_channels_last
 from motionnet_pl.models.output import MotionNetOutput
@@ -132,46 +134,53 @@ class MotionNetModule(L.LightningModule):
     def _task_of(term: Any) -> str:
         return getattr(term, "task", None) or term.name
 
-    def _mgda_step(self, batch: dict[str, Any]) -> torch.Tensor:
-        """One training loss under MGDA: shared features, per-task scales, the scaled sum."""
-        feats = [self.net.backbone(self._layout(batch["bev"]))]
-        outputs = self.net.heads(feats[0])
+    def _train_batch(self, batch: dict[str, Any]) -> dict[str, Any]:
+        """The batch one training forward sees: with train pairs both clips of each pair as one
+        batch of 2B (clip 1 of every pair, then clip 2), as the release trains."""
+        if "pair" in batch:
+            return concat_clips(batch, batch["pair"])
         if self.needs_pair:
-            if "pair" not in batch:
-                raise ValueError(
-                    "a loss term needs train pairs but the batch has none: set data.pairs=true"
-                )
-            feats.append(self.net.backbone(self._layout(batch["pair"]["bev"])))
-            batch["pair"]["outputs"] = self.net.heads(feats[1])
-        values = {t.name: t(outputs, batch) for t in self.loss_terms}
-        tasks: dict[str, torch.Tensor] = {}
-        for t in self.loss_terms:
-            task = self._task_of(t)
-            weighted = t.weight * values[t.name]
-            tasks[task] = tasks[task] + weighted if task in tasks else weighted
-        total, scales = self.mgda.combine(tasks, feats)
-        bs = batch["bev"].shape[0]
+            raise ValueError(
+                "a loss term needs train pairs but the batch has none: set data.pairs=true"
+            )
+        return batch
+
+    def _train_values(
+        self, outputs: MotionNetOutput, joint: dict[str, Any], batch: dict[str, Any]
+    ) -> dict[str, torch.Tensor]:
+        """Each term's unweighted value: the base terms over every clip of ``joint``, the
+        terms that need pairs on its two halves (``batch`` and ``batch["pair"]``)."""
+        if joint is batch:
+            return {t.name: t(outputs, batch) for t in self.loss_terms}
+        first, second = outputs.split(batch["bev"].shape[0])
+        halves = {**batch, "pair": {**batch["pair"], "outputs": second}}
+        return {
+            t.name: t(first, halves) if getattr(t, "needs_pair", False) else t(outputs, joint)
+            for t in self.loss_terms
+        }
+
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
+        """One loss over one forward: a single-clip batch of B, or a pair batch of 2B clips (one
+        BatchNorm update); under MGDA the tasks' gradients w.r.t. the shared features of it."""
+        joint = self._train_batch(batch)
+        if self.mgda is None:
+            values = self._train_values(self(joint["bev"]), joint, batch)
+            total = sum(t.weight * values[t.name] for t in self.loss_terms)
+            scales: dict[str, torch.Tensor] = {}
+        else:
+            feats = self.net.backbone(self._layout(joint["bev"]))
+            values = self._train_values(self.net.heads(feats), joint, batch)
+            tasks: dict[str, torch.Tensor] = {}
+            for t in self.loss_terms:
+                task = self._task_of(t)
+                weighted = t.weight * values[t.name]
+                tasks[task] = tasks[task] + weighted if task in tasks else weighted
+            total, scales = self.mgda.combine(tasks, [feats])
+        bs = joint["bev"].shape[0]
         for name, value in values.items():
             self.log(f"train/loss_{name}", value, batch_size=bs)
         for task, scale in scales.items():
             self.log(f"train/mgda_scale_{task}", scale, batch_size=bs)
-        self.log("train/loss", total, prog_bar=True, batch_size=bs)
-        return total
-
-    def training_step(self, batch: dict[str, Any], batch_idx: int) -> torch.Tensor:
-        if self.mgda is not None:
-            return self._mgda_step(batch)
-        outputs = self(batch["bev"])
-        if self.needs_pair:
-            if "pair" not in batch:
-                raise ValueError(
-                    "a loss term needs train pairs but the batch has none: set data.pairs=true"
-                )
-            batch["pair"]["outputs"] = self(batch["pair"]["bev"])
-        total, values = self.compute_losses(outputs, batch)
-        bs = batch["bev"].shape[0]
-        for name, value in values.items():
-            self.log(f"train/loss_{name}", value, batch_size=bs)
         self.log("train/loss", total, prog_bar=True, batch_size=bs)
         return total
 

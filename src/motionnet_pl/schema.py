@@ -144,10 +144,11 @@ class OptimizerSchema:
 class SchedulerSchema:
     """``optim.scheduler``: an LR scheduler partial (epochs)."""
 
-    _target_: str = "torch.optim.lr_scheduler.MultiStepLR"
+    _target_: str = "motionnet_pl.optim.schedule.multistep_lr"
     _partial_: bool = True
     milestones: list[int] = _f([10, 20, 30, 40], ge=1, increasing=True)
     gamma: float = _f(0.5, gt=0, le=1)
+    timing: str = _f("lightning", choices=("lightning", "release"))
 
 
 @dataclass
@@ -179,6 +180,9 @@ class SpeedSchema:
     compile: bool | dict[str, Any] = False
     inference: InferenceSchema | None = None
 
+
+# Which weights the test after training uses: the last epoch's (the release) or the best on val.
+TEST_CHECKPOINTS = ("last", "best")
 
 GROUP_SCHEMAS: dict[str, type] = {
     "data": DataSchema,
@@ -390,3 +394,6 @@ def validate_config(cfg: DictConfig) -> None:
         # The static model and other networks without backbone/heads skip those schemas.
         _check_node(name, node, schema)
     _cross_checks(groups)
+    which = cfg.get("test_checkpoint", "best")
+    if which not in TEST_CHECKPOINTS:
+        _fail("test_checkpoint", which, f"one of {', '.join(TEST_CHECKPOINTS)}")

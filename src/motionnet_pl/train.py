@@ -194,7 +194,10 @@ def fit_and_test(
         log_run_metadata(logger, datamodule, out_dir)
 
     if cfg.get("test", True):
-        ckpt = best if (best and cfg.get("train", True)) else None
+        # test_checkpoint: "best" on val/loss (new work) or "last", the model of the last epoch
+        # that the module holds after fit (the release has no validation loop: paper rows).
+        use_best = cfg.get("test_checkpoint", "best") == "best"
+        ckpt = best if (use_best and best and cfg.get("train", True)) else None
         if ckpt:
             state = torch.load(ckpt, map_location="cpu", weights_only=True)["state_dict"]
             module.load_state_dict(state)

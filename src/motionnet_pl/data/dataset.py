@@ -191,3 +191,24 @@ def _pad_points(points: list[torch.Tensor]) -> torch.Tensor:
     for b, x in enumerate(points):
         out[b, :, : x.shape[1]] = x
     return out
+
+
+def concat_clips(first: dict, second: dict) -> dict:
+    """Two batches of clips as one (``[B1 + B2, ...]``, ``clip_id`` lists joined), e.g. the two
+    clips of each train pair as one batch of 2B: ``concat_clips(batch, batch["pair"])``.
+
+    Keys other than ``TENSOR_KEYS`` and ``clip_id`` (such as ``pair``) are left out. Point
+    tensors ``bev [B, T, P, 5]`` of different ``P`` are zero-padded to the larger first.
+    """
+    out: dict = {}
+    for key in TENSOR_KEYS:
+        if key not in first:
+            continue
+        a, b = first[key], second[key]
+        if key == "bev" and a.dim() == 4 and a.shape[2] != b.shape[2]:
+            p = max(a.shape[2], b.shape[2])
+            a, b = (torch.nn.functional.pad(x, (0, 0, 0, p - x.shape[2])) for x in (a, b))
+        out[key] = torch.cat([a, b])
+    if "clip_id" in first:
+        out["clip_id"] = list(first["clip_id"]) + list(second["clip_id"])
+    return out

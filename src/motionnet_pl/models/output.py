@@ -33,3 +33,9 @@ class MotionNetOutput:
         if self.relative:
             return self.disp
         return torch.diff(self.disp, dim=1, prepend=torch.zeros_like(self.disp[:, :1]))
+
+    def split(self, n: int) -> tuple[MotionNetOutput, MotionNetOutput]:
+        """The first ``n`` clips of the batch and the rest, as two outputs (views, no copy)."""
+        first = MotionNetOutput(self.disp[:n], self.cls[:n], self.state[:n], self.relative)
+        rest = MotionNetOutput(self.disp[n:], self.cls[n:], self.state[n:], self.relative)
+        return first, rest
