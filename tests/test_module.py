@@ -251,8 +251,9 @@ def test_a_pair_batch_is_one_forward_of_2b_clips():
     assert loss.item() == pytest.approx(want.item(), rel=1e-12)
     for (name, p), q in zip(module.net.named_parameters(), reference.parameters(), strict=True):
         torch.testing.assert_close(p.grad, q.grad, rtol=1e-10, atol=1e-12, msg=name)
-    bns = [m for m in module.net.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
-    ref_bns = [m for m in reference.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    norm = torch.nn.modules.batchnorm._BatchNorm
+    bns = [m for m in module.net.modules() if isinstance(m, norm)]
+    ref_bns = [m for m in reference.modules() if isinstance(m, norm)]
     assert bns and all(m.num_batches_tracked.item() == 1 for m in bns)
     for m, r in zip(bns, ref_bns, strict=True):
         torch.testing.assert_close(m.running_mean, r.running_mean)
