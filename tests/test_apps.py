@@ -64,7 +64,7 @@ def test_train_app_records_an_mlflow_run_and_prints_the_table(home):
     params = run.data.params
     assert params["model._target_"] == "motionnet_pl.models.motionnet.MotionNet"
     assert params["data.num_frames"] == "5"
-    assert params["optim.optimizer.lr"] == "0.0016"
+    assert params["optim.optimizer.lr"] == "0.002"  # optim=adam: single clips (SPEC section 4)
     metrics = run.data.metrics
     for key in ("train/loss", "train/loss_cls", "val/loss", "test/err_static_mean", "test/oa"):
         assert key in metrics, f"{key} not logged; have {sorted(metrics)}"
@@ -167,3 +167,27 @@ def test_every_experiment_composes_and_runs_one_batch(home, experiment, tmp_path
         HydraConfig.instance().set_config(cfg)
         results = train(cfg)
     assert "table" in results
+
+
+@pytest.mark.parametrize(
+    ("overrides", "best", "want"),
+    [
+        ([], "runs/x/epoch003.ckpt", "runs/x/epoch003.ckpt"),  # new work: best on val/loss
+        (["test_checkpoint=last"], "runs/x/epoch003.ckpt", None),  # the last epoch's weights
+        (["experiment=paper_table1"], "runs/x/epoch003.ckpt", None),  # paper rows: last
+        (["train=false"], "runs/x/epoch003.ckpt", None),  # nothing trained: the given weights
+        ([], "", None),  # no best checkpoint written
+    ],
+)
+def test_the_tested_checkpoint_follows_test_checkpoint(overrides, best, want):
+    from motionnet_pl.train import compose_config, tested_checkpoint
+
+    assert tested_checkpoint(compose_config("train", *overrides), best) == want
+
+
+def test_an_unknown_test_checkpoint_is_refused_by_name():
+    from motionnet_pl.schema import ConfigError, validate_config
+    from motionnet_pl.train import compose_config
+
+    with pytest.raises(ConfigError, match="test_checkpoint.*one of last, best"):
+        validate_config(compose_config("train", "test_checkpoint=first"))

@@ -137,6 +137,18 @@ def report(cfg: DictConfig, logger, rows: dict[str, dict[str, float]], out_dir: 
     return table
 
 
+def tested_checkpoint(cfg: DictConfig, best: str | None) -> str | None:
+    """The checkpoint whose weights the test after training loads, or None for the weights the
+    module holds (those of the last epoch after fit, or of ``ckpt_path`` without training).
+
+    ``test_checkpoint``: ``best`` (the best on val/loss, new work) or ``last`` (the release has
+    no validation loop and tests the last epoch's model: the paper rows).
+    """
+    if cfg.get("test_checkpoint", "best") == "last" or not cfg.get("train", True):
+        return None
+    return best or None
+
+
 def train(cfg: DictConfig) -> dict[str, Any]:
     """Validate the config, resolve a resume, open the MLflow run; then ``fit_and_test``.
 
@@ -194,10 +206,7 @@ def fit_and_test(
         log_run_metadata(logger, datamodule, out_dir)
 
     if cfg.get("test", True):
-        # test_checkpoint: "best" on val/loss (new work) or "last", the model of the last epoch
-        # that the module holds after fit (the release has no validation loop: paper rows).
-        use_best = cfg.get("test_checkpoint", "best") == "best"
-        ckpt = best if (use_best and best and cfg.get("train", True)) else None
+        ckpt = tested_checkpoint(cfg, best)
         if ckpt:
             state = torch.load(ckpt, map_location="cpu", weights_only=True)["state_dict"]
             module.load_state_dict(state)
