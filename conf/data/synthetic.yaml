@@ -31,5 +31,8 @@ num_workers: 0
 pin_memory: false
 persistent_workers: false
 pairs: false
+# Single-clip training: all = both clips of every train pair (the release's single-clip runs),
+# keyframes = one clip per keyframe (half the clips and steps per epoch).
+train_clips: all
 limit_clips: null
 on_bad_clip: raise      # a clip file failing validation at load time: raise | skip (counted)

@@ -15,14 +15,16 @@ data:
   batch_size: 4
   workers: 2
 
+# Single clips train on both clips of every pair (data.train_clips=all, as the release), so
+# 3 epochs are as many steps as 6 epochs of one clip per keyframe.
 trainer:
-  max_epochs: 6
+  max_epochs: 3
 
 optim:
   optimizer:
     lr: 0.002
   scheduler:
-    milestones: [4]
+    milestones: [2]
 
 metrics:
   border: 4

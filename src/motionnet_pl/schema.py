@@ -79,6 +79,7 @@ class DataSchema:
     pin_memory: bool = False
     persistent_workers: bool = False
     pairs: bool = False
+    train_clips: str = _f("all", choices=("all", "keyframes"))
     limit_clips: int | None = _f(None, ge=1)
     on_error: str = _f("skip", choices=("skip", "raise"))
     on_bad_clip: str = _f("raise", choices=("skip", "raise"))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from torch.utils.data import DataLoader
 
 from motionnet_pl.data import cache
 from motionnet_pl.data.cache import CacheError
@@ -57,7 +58,7 @@ def small_cache(tmp_path):
 
 
 def test_item_layout_and_values(small_cache):
-    ds = ClipDataset(small_cache, "train")
+    ds = ClipDataset(small_cache, "train", clips="keyframes")
     assert len(ds) == 2
     item = ds[0]
     assert item["clip_id"] == "s-a_0030"
@@ -87,6 +88,24 @@ def test_item_layout_and_values(small_cache):
     assert item["valid"][:, 0, 3].tolist() == [True, True, True]
     assert item["valid"].sum() == 5
     assert item["sensor_to_global"][0, 3] == pytest.approx(0.1)
+
+
+def test_single_clip_training_sees_both_clips_of_every_pair(small_cache):
+    every = ClipDataset(small_cache, "train")  # clips="all", the release's single-clip runs
+    keyframes = ClipDataset(small_cache, "train", clips="keyframes")
+    assert [every[i]["clip_id"] for i in range(len(every))] == [
+        "s-a_0030",
+        "s-a_0031",
+        "s-a_0040",
+        "s-a_0041",
+    ]
+    assert len(every) == 2 * len(keyframes)
+    # Batches of 2: twice the steps per epoch.
+    steps = [len(DataLoader(ds, batch_size=2, collate_fn=collate)) for ds in (every, keyframes)]
+    assert steps == [2, 1]
+    assert [ClipDataset(small_cache, "val")[0]["clip_id"]] == ["s-b_0030"]
+    with pytest.raises(ValueError, match="train_clips must be one of"):
+        ClipDataset(small_cache, "train", clips="pairs")
 
 
 def test_dtype_option(small_cache):

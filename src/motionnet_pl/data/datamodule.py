@@ -40,7 +40,8 @@ class MotionNetDataModule(L.LightningDataModule):
     root holding no dataset is generated first. ``prepare_data`` builds the cache (resumable,
     cheap once built; ``splits`` as in ``preprocess``); without ``root`` the cache must already
     exist. ``pairs`` makes train items train pairs (for the temporal consistency losses);
-    ``limit_clips`` caps each split. ``sync`` (gt, none, icp; None: from ``ego_compensation``),
+    without pairs ``train_clips`` ("all": both clips of every pair, the release; "keyframes":
+    one per keyframe) picks the single train clips; ``limit_clips`` caps each split. ``sync`` (gt, none, icp; None: from ``ego_compensation``),
     ``representation`` (bev, voxel, pillar), ``input_voxel_scale`` and ``max_points``: see
     ``preprocess.ClipSettings``. ``cache_variant="auto"`` appends ``_<variant>`` to
     ``cache_dir`` for non-default such settings (``cache_variant_name``), so that each gets its
@@ -67,6 +68,7 @@ class MotionNetDataModule(L.LightningDataModule):
         pin_memory: bool = False,
         persistent_workers: bool = False,
         pairs: bool = False,
+        train_clips: str = "all",
         limit_clips: int | None = None,
         progress: bool = True,
         sync: str | None = None,
@@ -116,6 +118,7 @@ class MotionNetDataModule(L.LightningDataModule):
         self.pin_memory = bool(pin_memory)
         self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
         self.pairs = bool(pairs)
+        self.train_clips = train_clips
         self.limit_clips = limit_clips
         self.progress = progress
         self.datasets: dict[str, ClipDataset] = {}
@@ -177,6 +180,7 @@ class MotionNetDataModule(L.LightningDataModule):
                     dtype=torch.float32,
                     limit=self.limit_clips,
                     on_bad_clip=self.on_bad_clip,
+                    clips=self.train_clips if split == "train" else "keyframes",
                 )
 
     def _loader(self, split: str, batch_size: int, shuffle: bool) -> DataLoader:

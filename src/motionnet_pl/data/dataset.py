@@ -35,6 +35,7 @@ from motionnet_pl.data.targets import densify_targets
 
 log = logging.getLogger(__name__)
 
+CLIP_CHOICES = ("all", "keyframes")
 TENSOR_KEYS = ("bev", "disp", "valid", "cat", "non_empty", "instance", "state", "sensor_to_global")
 
 
@@ -43,6 +44,9 @@ class ClipDataset(Dataset):
 
     ``manifest`` defaults to the cache's own (``load_cache``); ``dtype`` is the float type of
     ``bev``; ``limit`` keeps only the first ``limit`` items (tests, quick runs).
+    ``clips`` (single clips only): ``"all"`` gives every clip file of the split, both clips of
+    each train pair included (the release trains its single-clip runs on 2 clips per pair);
+    ``"keyframes"`` one clip per keyframe (the first clip of each pair).
     ``on_bad_clip``: a clip file that fails validation (truncated, edited, NaN, shape other than
     the manifest's) raises ``CacheError`` naming the file (``"raise"``), or (``"skip"``) is
     counted in ``bad_clips`` (clip id -> reason, per process), logged once, and replaced by the
@@ -58,9 +62,12 @@ class ClipDataset(Dataset):
         dtype: torch.dtype = torch.float32,
         limit: int | None = None,
         on_bad_clip: str = "raise",
+        clips: str = "all",
     ) -> None:
         if on_bad_clip not in ("raise", "skip"):
             raise ValueError(f"on_bad_clip must be 'raise' or 'skip', got {on_bad_clip!r}")
+        if clips not in CLIP_CHOICES:
+            raise ValueError(f"data.train_clips must be one of {CLIP_CHOICES}, got {clips!r}")
         self.on_bad_clip = on_bad_clip
         self.bad_clips: dict[str, str] = {}
         # A URI (file://, memory://, s3://, ...) is read through fsspec, clip by clip.
@@ -100,6 +107,8 @@ class ClipDataset(Dataset):
                     f"split {split!r} of the cache at {self.cache_dir} has clips but no train "
                     "pairs: pairs exist for the train split built with train_pairs=True"
                 )
+        elif clips == "all":
+            items = _every_clip(splits[split]["clips"], splits[split].get("pairs", []))
         else:
             items = list(splits[split]["clips"])
         self.items = items if limit is None else items[: int(limit)]
@@ -163,6 +172,17 @@ class ClipDataset(Dataset):
         item = self.load(first)
         item["pair"] = self.load(second)
         return item
+
+
+def _every_clip(clips: list[str], pairs: list[list[str]]) -> list[str]:
+    """The keyframe clips, each followed by the second clip of its pair when it has one."""
+    second = {first: later for first, later in pairs}
+    out = []
+    for clip in clips:
+        out.append(clip)
+        if clip in second:
+            out.append(second[clip])
+    return out
 
 
 def collate(items: list[dict]) -> dict:
