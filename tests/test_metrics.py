@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from motionnet_pl.metrics import MotionNetMetrics, format_table
+from motionnet_pl.metrics import MotionNetMetrics, format_table, horizon_keys
 
 S = 20
 NAN = float("nan")
@@ -108,7 +108,7 @@ def test_motion_errors_by_group():
         "acc_others",
         "mca",
         "oa",
-    }
+    } | set(horizon_keys())
     assert all(isinstance(v, torch.Tensor) and v.dim() == 0 for v in metric.compute().values())
 
 
@@ -187,6 +187,70 @@ EXPECTED_CLS = {
     "mca": 5 / 7,
     "oa": 0.6875,
 }
+
+
+def test_errors_at_every_horizon_as_the_release():
+    """Cells moving linearly (gt at step k = v * k / 20 * 20 ...), prediction 0 everywhere.
+
+    A: gt (0.1 k, 0): 2 m at 1 s, slow; error at step k = 0.1 k.
+    B: gt (0.5 k, 0): 10 m at 1 s, fast (grouped by the 1 s norm, also at 0.2 s where it is
+       2 m); error 0.5 k.
+    C: static (gt 0), prediction (0.01 k, 0): error 0.01 k.
+    D: gt (0.2 k, 0): 4 m at 1 s, slow; invalid at step 4 only: not counted at 0.2 s.
+    0.2 s (step 4): slow 0.4 (A), fast 2.0, static 0.04.
+    0.4 s (step 8): slow 0.8 and 1.6 -> mean 1.2, fast 4.0, static 0.08.
+    1.0 s: slow 2 and 4 -> mean 3, median 3, fast 10, static 0.2; equal to the headline keys.
+    """
+    pred, logits, target, valid, cat, non_empty = _empty_clip(6, 6)
+    k = torch.arange(1, S + 1, dtype=torch.float32)
+    for (i, j), speed in {(1, 1): 0.1, (1, 2): 0.5, (1, 3): 0.0, (2, 1): 0.2}.items():
+        target[0, :, 0, i, j] = speed * k
+        valid[0, :, i, j] = True
+        non_empty[0, i, j] = True
+    pred[0, :, 0, 1, 3] = 0.01 * k
+    valid[0, 3, 2, 1] = False
+    metric = MotionNetMetrics(border=1)
+    metric.update(pred, logits, target, valid, cat, non_empty)
+    got = _values(metric)
+    want = {
+        "err_slow_mean_0.2s": 0.4,
+        "err_slow_median_0.2s": 0.4,
+        "err_fast_mean_0.2s": 2.0,
+        "err_static_mean_0.2s": 0.04,
+        "err_slow_mean_0.4s": 1.2,
+        "err_slow_median_0.4s": 1.2,
+        "err_fast_median_0.4s": 4.0,
+        "err_static_mean_0.4s": 0.08,
+        "err_slow_mean_0.6s": (1.2 + 2.4) / 2,
+        "err_fast_mean_0.8s": 8.0,
+        "err_slow_mean_1.0s": 3.0,
+        "err_fast_mean_1.0s": 10.0,
+        "err_static_median_1.0s": 0.2,
+    }
+    for key, value in want.items():
+        assert got[key] == pytest.approx(value, rel=1e-5), key
+    for group in ("static", "slow", "fast"):
+        for stat in ("mean", "median"):
+            assert got[f"err_{group}_{stat}_1.0s"] == got[f"err_{group}_{stat}"]
+    with pytest.raises(ValueError, match="horizons"):
+        MotionNetMetrics(horizons=(4, 4))
+    with pytest.raises(ValueError, match="beyond the 20 future steps"):
+        MotionNetMetrics(border=1, horizons=(24,)).update(
+            pred, logits, target, valid, cat, non_empty
+        )
+
+
+def test_horizon_table_lists_every_horizon_of_rows_that_have_them():
+    from motionnet_pl.metrics import format_horizon_table
+
+    row = {k: 0.5 for k in horizon_keys()}
+    row["err_fast_mean_0.2s"] = 1.25
+    table = format_horizon_table({"MotionNet": row, "paper": {"err_fast_mean": 1.0}})
+    lines = table.strip().splitlines()
+    assert len(lines) == 2 + 5 and "paper" not in table
+    assert lines[2].startswith("| MotionNet | 0.2 s | 0.5000 | 0.5000 | 0.5000 | 0.5000 | 1.2500 |")
+    assert lines[-1].startswith("| MotionNet | 1.0 s |")
+    assert format_horizon_table({"paper": {}}) == ""
 
 
 def test_classification_per_clip_oa_and_mca():

@@ -12,6 +12,24 @@ from torchmetrics.utilities import dim_zero_cat
 from motionnet_pl.data.classes import CLASS_NAMES, NUM_CLASSES
 
 MOTION_GROUPS: tuple[str, ...] = ("static", "slow", "fast")
+# The release's evaluation horizons, in future sweeps (0.05 s each): 0.2, 0.4, ..., 1.0 s.
+HORIZONS: tuple[int, ...] = (4, 8, 12, 16, 20)
+SWEEP_SECONDS = 0.05
+
+
+def horizon_suffix(step: int) -> str:
+    """``_0.2s`` for future sweep 4: the suffix of the horizon keys (``err_fast_mean_0.2s``)."""
+    return f"_{step * SWEEP_SECONDS:.1f}s"
+
+
+def horizon_keys(horizons: Sequence[int] = HORIZONS) -> tuple[str, ...]:
+    """``err_<group>_<mean|median>_<t>s`` for every horizon, group and statistic."""
+    return tuple(
+        f"err_{g}_{stat}{horizon_suffix(h)}"
+        for h in horizons
+        for g in MOTION_GROUPS
+        for stat in ("mean", "median")
+    )
 
 
 def _median(x: torch.Tensor) -> torch.Tensor:
@@ -44,6 +62,12 @@ class MotionNetMetrics(Metric):
     not evaluated). Per group the mean and median of the L2 error (metres), pooled over all
     cells of all clips; NaN for a group without cells.
 
+    At each of ``horizons`` (future sweeps, 1-based; default 0.2, 0.4, ..., 1.0 s) the same
+    groups as the release's evaluation: static cells as above, slow and fast by the 1.0 s (last
+    step) ground-truth norm, on the non-empty cells valid at that horizon, the error at that
+    horizon: keys ``err_<group>_<mean|median>_<t>s`` (``horizon_keys``). At 1.0 s they equal
+    the headline keys.
+
     Classification, on non-empty cells whose target is one-hot (max >= 1 - 1e-6): per-class
     accuracy from the pooled confusion matrix (NaN for an absent class), ``mca`` = mean of the
     accuracies of the classes present, ``oa`` = mean over clips of each clip's accuracy (clips
@@ -67,9 +91,16 @@ class MotionNetMetrics(Metric):
         speed_bins: Sequence[float] = (5.0, 20.0),
         num_classes: int = NUM_CLASSES,
         eval_step: int = -1,
+        horizons: Sequence[int] = HORIZONS,
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
+        horizons = tuple(int(h) for h in horizons)
+        if any(h < 1 for h in horizons) or len(set(horizons)) != len(horizons):
+            raise ValueError(
+                f"MotionNetMetrics: horizons must be distinct future sweeps >= 1, got {horizons}"
+            )
+        self.horizons = horizons
         if int(border) != border or border < 0:
             raise ValueError(f"MotionNetMetrics: border must be an integer >= 0, got {border!r}")
         speed_bins = tuple(float(v) for v in speed_bins)
@@ -96,6 +127,8 @@ class MotionNetMetrics(Metric):
 
         for group in MOTION_GROUPS:
             self.add_state(f"err_{group}", default=[], dist_reduce_fx="cat")
+            for h in self.horizons:
+                self.add_state(f"err_{group}_h{h}", default=[], dist_reduce_fx="cat")
         self.add_state(
             "confusion",
             default=torch.zeros(self.num_classes, self.num_classes, dtype=torch.long),
@@ -132,6 +165,10 @@ class MotionNetMetrics(Metric):
         if not -s <= self.eval_step < s:
             raise ValueError(
                 f"MotionNetMetrics: eval_step {self.eval_step} out of range for {s} steps"
+            )
+        if any(step > s for step in self.horizons):
+            raise ValueError(
+                f"MotionNetMetrics: horizons {list(self.horizons)} beyond the {s} future steps"
             )
         if 2 * self.border >= min(h, w):
             raise ValueError(
@@ -172,6 +209,19 @@ class MotionNetMetrics(Metric):
         }
         for group, mask in groups.items():
             getattr(self, f"err_{group}").append(error[evaluated & mask].float())
+        # The release's horizons: groups by the last step's norm, validity and error per step.
+        last = gt_norm[:, -1]
+        by_last = {
+            "static": static,
+            "slow": ~static & (last >= 0) & (last < slow_max),
+            "fast": ~static & (last >= slow_max) & (last < fast_max),
+        }
+        for step in self.horizons:
+            i = step - 1
+            at = region & valid[:, i].bool()
+            err = torch.linalg.vector_norm(pred_disp[:, i] - target_disp[:, i], dim=1)
+            for group, mask in by_last.items():
+                getattr(self, f"err_{group}_h{step}").append(err[at & mask].float())
 
         # Classification.
         one_hot = cat.max(dim=1).values >= 1 - 1e-6
@@ -196,15 +246,12 @@ class MotionNetMetrics(Metric):
         """The metrics dict (keys and units in the class docstring); NaN where undefined."""
         out: dict[str, torch.Tensor] = {}
         for group in MOTION_GROUPS:
-            errors = getattr(self, f"err_{group}")
-            errors = dim_zero_cat(errors) if len(errors) else torch.zeros(0, device=self.device)
-            if errors.numel():
-                out[f"err_{group}_mean"] = errors.mean()
-                out[f"err_{group}_median"] = _median(errors)
-            else:
-                nan = torch.tensor(float("nan"), device=errors.device)
-                out[f"err_{group}_mean"] = nan
-                out[f"err_{group}_median"] = nan.clone()
+            out.update(self._stats(f"err_{group}", f"err_{group}", ""))
+        for step in self.horizons:
+            for group in MOTION_GROUPS:
+                out.update(
+                    self._stats(f"err_{group}_h{step}", f"err_{group}", horizon_suffix(step))
+                )
         confusion = self.confusion.double()
         per_class = confusion.diagonal() / confusion.sum(dim=1)  # 0 / 0 = NaN for absent classes
         for name, acc in zip(self.class_names, per_class, strict=True):
@@ -212,6 +259,18 @@ class MotionNetMetrics(Metric):
         out["mca"] = torch.nanmean(per_class)
         out["oa"] = self.clip_acc_sum / self.clip_count.double()
         return out
+
+    def _stats(self, state: str, prefix: str, suffix: str) -> dict[str, torch.Tensor]:
+        """``{prefix}_mean{suffix}`` and ``{prefix}_median{suffix}`` of a list state; NaN empty."""
+        errors = getattr(self, state)
+        errors = dim_zero_cat(errors) if len(errors) else torch.zeros(0, device=self.device)
+        if errors.numel():
+            return {
+                f"{prefix}_mean{suffix}": errors.mean(),
+                f"{prefix}_median{suffix}": _median(errors),
+            }
+        nan = torch.tensor(float("nan"), device=errors.device)
+        return {f"{prefix}_mean{suffix}": nan, f"{prefix}_median{suffix}": nan.clone()}
 
 
 def _cell(value, scale: float, digits: int) -> str:
@@ -262,3 +321,25 @@ def format_table(rows: dict[str, dict]) -> str:
             cells.append(_cell(r["s_per_clip"], 1.0, 3) if "s_per_clip" in r else "-")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def format_horizon_table(rows: dict[str, dict], horizons: Sequence[int] = HORIZONS) -> str:
+    """Markdown table of the motion errors at every horizon (the release's 0.2 ... 1.0 s).
+
+    One line per (method, horizon) for the rows that have the horizon keys (``horizon_keys``);
+    "" when none has them (rows of the paper, which reports 1.0 s only).
+    """
+    header = ["Method", "Horizon"] + [h for h, _ in _ERROR_COLUMNS]
+    lines = []
+    for method, r in rows.items():
+        if not all(k in r for k in horizon_keys(horizons)):
+            continue
+        for step in horizons:
+            suffix = horizon_suffix(step)
+            cells = [method, f"{step * SWEEP_SECONDS:.1f} s"]
+            cells += [_cell(r[k + suffix], 1.0, 4) for _, k in _ERROR_COLUMNS]
+            lines.append("| " + " | ".join(cells) + " |")
+    if not lines:
+        return ""
+    head = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * len(header)) + "|"]
+    return "\n".join(head + lines) + "\n"

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from motionnet_pl.metrics import format_table
+from motionnet_pl.metrics import format_horizon_table, format_table, horizon_keys
 
 NAN = float("nan")
 
@@ -182,6 +182,7 @@ def run_metrics(run: Any) -> dict[str, float]:
     """A run's test metrics as a ``format_table`` row (NaN where the run logged none)."""
     metrics = run.data.metrics
     row = {k: float(metrics.get(f"test/{k}", NAN)) for k in METRIC_KEYS}
+    row.update({k: float(metrics[f"test/{k}"]) for k in horizon_keys() if f"test/{k}" in metrics})
     if "test/seconds_per_clip" in metrics:
         row["s_per_clip"] = float(metrics["test/seconds_per_clip"])
     return row
@@ -298,7 +299,10 @@ def write_report(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     md = out_dir / "report.md"
-    md.write_text(format_table(rows))
+    horizons = format_horizon_table(rows)
+    md.write_text(
+        format_table(rows) + (f"\nErrors at every horizon:\n\n{horizons}" if horizons else "")
+    )
     return {
         "md": md,
         "csv": write_csv(rows, records, out_dir / "report.csv"),

@@ -127,10 +127,16 @@ def evaluate_static(datamodule, metrics_cfg: DictConfig) -> dict[str, float]:
 
 def report(cfg: DictConfig, logger, rows: dict[str, dict[str, float]], out_dir: Path) -> str:
     """Print the SPEC section 5 table, write it as Markdown/JSON, log it to MLflow."""
-    from motionnet_pl.metrics import format_table
+    from motionnet_pl.metrics import format_horizon_table, format_table
     from motionnet_pl.utils.tracking import log_artifact, write_table
 
     table = format_table(rows)
+    horizons = format_horizon_table(rows)
+    if horizons:
+        table += (
+            "\nErrors at every horizon (the release's evaluation; 1.0 s is the table above):\n\n"
+        )
+        table += horizons
     for path in write_table(rows, table, out_dir):
         log_artifact(logger, path)
     print("\n" + table + "\n", flush=True)

@@ -41,7 +41,8 @@ class MotionNetDataModule(L.LightningDataModule):
     cheap once built; ``splits`` as in ``preprocess``); without ``root`` the cache must already
     exist. ``pairs`` makes train items train pairs (for the temporal consistency losses);
     without pairs ``train_clips`` ("all": both clips of every pair, the release; "keyframes":
-    one per keyframe) picks the single train clips; ``limit_clips`` caps each split. ``sync`` (gt, none, icp; None: from ``ego_compensation``),
+    one per keyframe) picks the single train clips; ``limit_clips`` caps each split.
+    ``sync`` (gt, none, icp; None: from ``ego_compensation``),
     ``representation`` (bev, voxel, pillar), ``input_voxel_scale`` and ``max_points``: see
     ``preprocess.ClipSettings``. ``cache_variant="auto"`` appends ``_<variant>`` to
     ``cache_dir`` for non-default such settings (``cache_variant_name``), so that each gets its
