@@ -24,6 +24,9 @@ representation: bev
 input_voxel_scale: [1.0, 1.0, 1.0]
 max_points: 0            # points kept per frame for voxel / pillar (0 = all)
 cache_variant: auto      # non-default sync / input settings: cache_dir + _<variant>
+# Scene split (README "Paper rows"): auto = the root's splits.json (the synthetic world writes
+# one), else release, the authors' split of v1.0-trainval; devkit = the earlier split by name.
+split: auto
 workers: 2
 batch_size: 8
 eval_batch_size: 1

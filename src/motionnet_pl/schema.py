@@ -79,6 +79,7 @@ class DataSchema:
     pin_memory: bool = False
     persistent_workers: bool = False
     pairs: bool = False
+    split: str = _f("auto", choices=("auto", "release", "devkit", "root"))
     train_clips: str = _f("all", choices=("all", "keyframes"))
     limit_clips: int | None = _f(None, ge=1)
     on_error: str = _f("skip", choices=("skip", "raise"))

@@ -43,7 +43,7 @@ def test_resolve_sync_keeps_ego_compensation_meaning():
 
 
 def test_sync_none_is_ego_compensation_false_in_the_cache_config():
-    cfg = dict(splits={"train": []}, train_pairs=True, train_keyframe_stride=1)
+    cfg = dict(split="auto", splits={"train": []}, train_pairs=True, train_keyframe_stride=1)
     cfg.update(eval_keyframe_stride=2, history_train=30, history_eval=25)
     old = build_config("/r", "v", ClipSettings(GRID, ego_compensation=False), **cfg)
     new = build_config("/r", "v", ClipSettings(GRID, sync="none"), **cfg)

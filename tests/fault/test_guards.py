@@ -39,7 +39,7 @@ def built_cache(tmp_path_factory):
 def _dataset(out, policy="raise"):
     from motionnet_pl.data.dataset import ClipDataset
 
-    return ClipDataset(out, "val", on_bad_clip=policy)
+    return ClipDataset(out, "train", on_bad_clip=policy)
 
 
 def _corrupt(path, how):
@@ -67,7 +67,7 @@ def test_a_bad_clip_file_is_named_or_skipped_and_counted(built_cache, tmp_path, 
     shutil.copytree(built_cache, out)
     ds = _dataset(out)
     assert len(ds) >= 2
-    bad = cache.clip_path(out, "val", ds.items[0])
+    bad = cache.clip_path(out, "train", ds.items[0])
     message = _corrupt(bad, how)
     with pytest.raises(CacheError) as err:
         ds[0]

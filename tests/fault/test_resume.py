@@ -13,7 +13,7 @@ from mlflow.tracking import MlflowClient
 from tests.fault.conftest import BIN, app_env, fast_overrides, run_app
 
 EXPERIMENT = "fault-resume"
-STEPS_PER_EPOCH = 2  # the smoke cache has 2 train clips, batch size 1
+STEPS_PER_EPOCH = 2  # the smoke cache's 2 train keyframe clips, batch size 1
 
 
 def _overrides(data_dir: Path) -> list[str]:
@@ -22,6 +22,7 @@ def _overrides(data_dir: Path) -> list[str]:
         f"logger.experiment_name={EXPERIMENT}",
         "trainer.max_epochs=2",
         "trainer.limit_train_batches=null",
+        "data.train_clips=keyframes",
         "trainer.deterministic=true",
         "seed=7",
         "callbacks.step_checkpoint.every_n_train_steps=1",

@@ -58,6 +58,13 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--voxel", type=float, nargs=3, default=(0.25, 0.25, 0.4), metavar=("X", "Y", "Z")
     )
+    c.add_argument(
+        "--split",
+        choices=("auto", "release", "devkit", "root"),
+        default="auto",
+        help="scene split: the root's splits.json if present else the authors' (auto), the "
+        "authors' (release), the earlier split by name (devkit), or root/splits.json (root)",
+    )
     c.add_argument("--on-error", choices=("skip", "raise"), default="skip")
     c.add_argument("--no-progress", action="store_true")
 
@@ -99,6 +106,7 @@ def _preprocess(args) -> None:
         progress=not args.no_progress,
         on_error=args.on_error,
         version=args.version,
+        split=args.split,
     )
     _print_counts(manifest)
 

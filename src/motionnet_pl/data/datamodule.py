@@ -38,10 +38,11 @@ class MotionNetDataModule(L.LightningDataModule):
     ``root`` is the nuScenes-format dataset, ``cache_dir`` its clip cache. With ``synthetic``
     (keyword arguments of ``synth.generate_dataset``, e.g. ``{"num_scenes": 4, "seed": 0}``) a
     root holding no dataset is generated first. ``prepare_data`` builds the cache (resumable,
-    cheap once built; ``splits`` as in ``preprocess``); without ``root`` the cache must already
-    exist. ``pairs`` makes train items train pairs (for the temporal consistency losses);
-    without pairs ``train_clips`` ("all": both clips of every pair, the release; "keyframes":
-    one per keyframe) picks the single train clips; ``limit_clips`` caps each split.
+    cheap once built; ``splits`` and ``split`` as in ``preprocess``); without ``root`` the cache
+    must already exist. ``pairs`` makes train items train pairs (for the temporal consistency
+    losses); without pairs ``train_clips`` ("all": both clips of every pair, the release;
+    "keyframes": one per keyframe) picks the single train clips; ``limit_clips`` caps each
+    split.
     ``sync`` (gt, none, icp; None: from ``ego_compensation``),
     ``representation`` (bev, voxel, pillar), ``input_voxel_scale`` and ``max_points``: see
     ``preprocess.ClipSettings``. ``cache_variant="auto"`` appends ``_<variant>`` to
@@ -61,6 +62,7 @@ class MotionNetDataModule(L.LightningDataModule):
         ego_compensation: bool = True,
         workers: int = 1,
         splits: dict | None = None,
+        split: str = "auto",
         on_error: str = "skip",
         on_bad_clip: str = "raise",
         batch_size: int = 8,
@@ -111,6 +113,7 @@ class MotionNetDataModule(L.LightningDataModule):
             self.cache_dir = f"{self.cache_dir}_{variant}"
         self.workers = int(workers)
         self.splits = None if splits is None else {k: list(v) for k, v in dict(splits).items()}
+        self.split = split
         self.on_error = on_error
         self.on_bad_clip = on_bad_clip
         self.batch_size = int(batch_size)
@@ -164,6 +167,7 @@ class MotionNetDataModule(L.LightningDataModule):
             max_points=self.clip_settings.max_points,
             workers=self.workers,
             splits=self.splits,
+            split=self.split,
             progress=self.progress,
             train_pairs=True,
             on_error=self.on_error,

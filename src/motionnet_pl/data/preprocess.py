@@ -48,24 +48,90 @@ SPLIT_NAMES = ("train", "val", "test")
 DATA_ERRORS = (ValueError, OSError, KeyError, EOFError)
 
 
+# data.split: the scene split a cache is built from (README "Paper rows").
+#   release: the authors' split, scene indices into v1.0-trainval's scene.json order;
+#   devkit:  the package's earlier split, derived from the devkit's official splits by name;
+#   root:    <root>/splits.json (the synthetic world writes one);
+#   auto:    root/splits.json when present, else release.
+SPLIT_CHOICES = ("auto", "release", "devkit", "root")
+RELEASE_VERSION = "v1.0-trainval"
+
+
+def _split_resource(name: str) -> dict:
+    text = resources.files("motionnet_pl.data").joinpath(f"splits/{name}.json").read_text()
+    return json.loads(text)
+
+
 def packaged_splits() -> dict[str, list[str]]:
-    """The nuScenes split of this package (``data/splits/nuscenes.json``): split -> names."""
-    text = resources.files("motionnet_pl.data").joinpath("splits/nuscenes.json").read_text()
-    doc = json.loads(text)
+    """The ``devkit`` split of this package (``data/splits/nuscenes.json``): split -> names."""
+    doc = _split_resource("nuscenes")
     return {k: list(doc[k]) for k in SPLIT_NAMES}
 
 
-def resolve_splits(root: str | Path, splits: dict | None) -> dict[str, list[str]]:
-    """``splits`` as given, else ``root/splits.json`` when present, else the packaged split."""
+def release_split_indices() -> dict[str, list[int]]:
+    """The authors' split (``data/splits/release.json``): split -> indices into the scene
+    records of v1.0-trainval's ``scene.json``, in file order."""
+    doc = _split_resource("release")
+    return {k: [int(i) for i in doc[k]] for k in SPLIT_NAMES}
+
+
+def release_splits(reader: NuScenesReader) -> dict[str, list[str]]:
+    """The authors' split as scene names of ``reader``'s root (its ``scene.json`` order).
+
+    Raises ``ConfigError`` when the root is not v1.0-trainval or has fewer scenes than the
+    split's largest index needs.
+    """
+    from motionnet_pl.schema import ConfigError
+
+    where = reader.root / reader.version / "scene.json"
+    if reader.version != RELEASE_VERSION:
+        raise ConfigError(
+            f"config data.split=release: the authors' split indexes {RELEASE_VERSION}'s "
+            f"scene.json, but {reader.root} holds {reader.version}; use data.split=root or devkit"
+        )
+    scenes = reader.scenes
+    indices = release_split_indices()
+    top = max(max(v) for v in indices.values())
+    if top >= len(scenes):
+        raise ConfigError(
+            f"config data.split=release: the split's scene indices go up to {top} but {where} "
+            f"has {len(scenes)} scenes (expected the 850 annotated scenes of {RELEASE_VERSION})"
+        )
+    return {k: [scenes[i]["name"] for i in v] for k, v in indices.items()}
+
+
+def resolve_splits(
+    root: str | Path,
+    splits: dict | None,
+    split: str = "auto",
+    reader: NuScenesReader | None = None,
+) -> dict[str, list[str]]:
+    """Scene names per split: ``splits`` as given, else by the ``split`` name (see
+    ``SPLIT_CHOICES``). ``reader`` (of ``root``) resolves ``release``; ``ConfigError`` for an
+    unknown name or a root the split does not fit."""
+    from motionnet_pl.schema import ConfigError
+
     if splits is None:
+        if split not in SPLIT_CHOICES:
+            raise ConfigError(
+                f"config data.split={split}: unknown split; expected one of "
+                f"{', '.join(SPLIT_CHOICES)}"
+            )
         path = Path(root) / "splits.json"
-        if path.is_file():
+        if split == "root" and not path.is_file():
+            raise ConfigError(
+                f"config data.split=root: {path} does not exist; use data.split=release "
+                "(the authors' split of nuScenes) or devkit"
+            )
+        if split in ("root", "auto") and path.is_file():
             doc = cache.read_json(path)
             if not isinstance(doc, dict):
                 raise CacheError(f"{path}: expected an object {{split: [scene names]}}")
             splits = {k: v for k, v in doc.items() if k in SPLIT_NAMES}
-        else:
+        elif split == "devkit":
             splits = packaged_splits()
+        else:
+            splits = release_splits(reader or NuScenesReader(root))
     out = {}
     for name, scenes in splits.items():
         if not isinstance(scenes, list | tuple) or not all(isinstance(s, str) for s in scenes):
@@ -364,6 +430,7 @@ def build_config(
     root: str | Path,
     version: str,
     settings: ClipSettings,
+    split: str,
     splits: dict[str, list[str]],
     train_pairs: bool,
     train_keyframe_stride: int,
@@ -387,6 +454,9 @@ def build_config(
         "history_train": history_train,
         "history_eval": history_eval,
         "splits_sha256": cache.fingerprint(splits),
+        # A named split is recorded; "auto" and given names add no key (older caches keep
+        # their fingerprint; the names' hash above covers them all).
+        **({"split": split} if split in ("release", "devkit", "root") else {}),
         **settings.config_extra(),
     }
 
@@ -422,6 +492,7 @@ def preprocess(
     splits: dict[str, list[str]] | None = None,
     workers: int = 1,
     progress: bool = True,
+    split: str = "auto",
     train_pairs: bool = True,
     train_keyframe_stride: int = 1,
     eval_keyframe_stride: int = 2,
@@ -437,9 +508,11 @@ def preprocess(
     """Build (or complete) the clip cache of a nuScenes-format dataset; returns the manifest.
 
     ``root`` is the dataset root, ``out`` the cache directory. ``splits`` maps split -> scene
-    names (default: ``root/splits.json`` if present, else the packaged nuScenes split); listed
-    scenes that the dataset lacks are reported once per split in ``skipped``. Keyframe strides
-    are in keyframes (1 = 2 Hz), ``history_*`` in sweeps including the current one.
+    names; without it ``split`` names one (``SPLIT_CHOICES``; "auto": ``root/splits.json`` if
+    present, else the authors' split), resolved to names here and recorded in the cache
+    config. Listed scenes that the dataset lacks are reported once per split in ``skipped``.
+    Keyframe strides are in keyframes (1 = 2 Hz), ``history_*`` in sweeps including the
+    current one.
     ``on_error="skip"`` records a bad scene or clip in ``skipped`` with its reason; ``"raise"``
     lets the error propagate. A cache built with another config is refused (``CacheError``).
     ``sync``, ``representation``, ``input_voxel_scale`` and ``max_points``: see
@@ -462,11 +535,12 @@ def preprocess(
     )
     out = Path(out)
     reader = NuScenesReader(root, version)
-    split_scenes = resolve_splits(root, splits)
+    split_scenes = resolve_splits(root, splits, split, reader)
     config = build_config(
         root,
         reader.version,
         settings,
+        split if splits is None else "given",
         split_scenes,
         train_pairs,
         train_keyframe_stride,
