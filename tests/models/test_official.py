@@ -169,3 +169,44 @@ def test_missing_and_foreign_files(tmp_path):
     torch.save({"model_state_dict": {"module.stpn.conv_pre_1.weight": 3}}, not_tensors)
     with pytest.raises(OfficialCheckpointError, match="expected a tensor"):
         load_official_checkpoint(not_tensors)
+
+
+def test_the_mgda_scripts_two_part_files_load(tmp_path):
+    """``encoder_state_dict`` (``module.stpn.*``) + ``head_state_dict`` (the heads), as
+    ``train_*_MGDA.py`` save them, load to the same network."""
+    net = _random_net(3)
+    path = tmp_path / "mgda.pth"
+    save_official_checkpoint(net, path, mgda=True)
+    raw = torch.load(path, weights_only=True)
+    assert set(raw) == {"encoder_state_dict", "head_state_dict"}
+    encoder, heads = set(raw["encoder_state_dict"]), set(raw["head_state_dict"])
+    assert all(k.startswith("module.stpn.") for k in encoder)
+    assert {k.split(".")[1] for k in heads} == {"cell_classify", "state_classify", "motion_pred"}
+    assert encoder | heads == _release_keys() and not encoder & heads
+    loaded = load_official_checkpoint(path)
+    bev = (torch.rand(1, 5, 13, 32, 32) > 0.7).float()
+    with torch.no_grad():
+        a, b = net(bev), loaded(bev)
+    for field in ("disp", "cls", "state"):
+        torch.testing.assert_close(getattr(a, field), getattr(b, field), rtol=0, atol=0)
+
+
+def test_mgda_files_are_checked_as_strictly(tmp_path):
+    path = tmp_path / "mgda.pth"
+    save_official_checkpoint(_random_net(), path, mgda=True)
+    raw = torch.load(path, weights_only=True)
+    raw["head_state_dict"]["module.stpn.conv_pre_1.weight"] = torch.zeros(32, 13, 3, 3)
+    torch.save(raw, path)
+    with pytest.raises(OfficialCheckpointError, match="in both 'encoder_state_dict'"):
+        load_official_checkpoint(path)
+    del raw["head_state_dict"]["module.stpn.conv_pre_1.weight"]
+    del raw["head_state_dict"]["module.motion_pred.conv2.weight"]
+    torch.save(raw, path)
+    with pytest.raises(OfficialCheckpointError, match="missing keys.*motion_pred.conv2.weight"):
+        load_official_checkpoint(path)
+    torch.save({"encoder_state_dict": raw["encoder_state_dict"], "extra": _NotATensor()}, path)
+    with pytest.raises(OfficialCheckpointError, match="refused"):
+        load_official_checkpoint(path)
+    torch.save({"encoder_state_dict": raw["encoder_state_dict"]}, path)
+    with pytest.raises(OfficialCheckpointError, match="foreign checkpoint.*head_state_dict"):
+        load_official_checkpoint(path)

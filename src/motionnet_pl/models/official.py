@@ -10,6 +10,11 @@ Such a file is a dict whose ``model_state_dict`` holds the weights of their ``Mo
 - ``cell_classify``, ``state_classify``, ``motion_pred``: heads with ``conv1`` (3x3), ``bn1`` and
   ``conv2`` (1x1).
 
+The release's MGDA scripts save the network in two parts instead: ``encoder_state_dict`` (their
+``FeatEncoder``: the ``stpn.*`` keys) and ``head_state_dict`` (their ``MotionNetMGDA``: the
+three heads), both under ``DataParallel`` with the same ``module.*`` names; such a file loads
+as the union of the two.
+
 Parameter and buffer names below a module (``weight``, ``bias``, ``running_mean``, ...) are the
 same as ours, so the mapping is between module paths only, built level by level.
 """
@@ -29,6 +34,7 @@ from motionnet_pl.models.stpn import STPN
 
 DATA_PARALLEL_PREFIX = "module."
 STATE_DICT_KEY = "model_state_dict"
+MGDA_KEYS = ("encoder_state_dict", "head_state_dict")  # the release's MGDA scripts
 
 # Our head attribute -> the release's head module.
 _HEAD_NAMES = {"cls": "cell_classify", "state": "state_classify", "motion": "motion_pred"}
@@ -93,14 +99,22 @@ def official_key_map(model: MotionNet) -> dict[str, str]:
     return key_map
 
 
-def save_official_checkpoint(model: MotionNet, path: str | Path) -> None:
+def save_official_checkpoint(model: MotionNet, path: str | Path, mgda: bool = False) -> None:
     """Write ``model``'s weights as the release does: ``{"model_state_dict": {"module.<name>":
-    tensor}}``, loadable by the authors' code and by ``load_official_checkpoint``."""
+    tensor}}``, or with ``mgda`` as its MGDA scripts do (``encoder_state_dict`` with the
+    ``module.stpn.*`` keys, ``head_state_dict`` with the heads'); loadable by the authors' code
+    and by ``load_official_checkpoint``."""
     key_map = official_key_map(model)
     state = OrderedDict(
         (key_map[key], value.detach().cpu().clone()) for key, value in model.state_dict().items()
     )
-    torch.save({STATE_DICT_KEY: state}, Path(path))
+    if not mgda:
+        torch.save({STATE_DICT_KEY: state}, Path(path))
+        return
+    encoder_prefix = DATA_PARALLEL_PREFIX + "stpn."
+    encoder = OrderedDict((k, v) for k, v in state.items() if k.startswith(encoder_prefix))
+    heads = OrderedDict((k, v) for k, v in state.items() if not k.startswith(encoder_prefix))
+    torch.save(dict(zip(MGDA_KEYS, (encoder, heads), strict=True)), Path(path))
 
 
 def load_official_checkpoint(path: str | Path) -> nn.Module:
@@ -149,8 +163,9 @@ def _first_few(items: list[str]) -> str:
 
 
 def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
-    """The ``model_state_dict`` of a checkpoint file, every key with the ``module.`` prefix
-    (added where a file saved without ``DataParallel`` lacks it)."""
+    """The ``model_state_dict`` of a checkpoint file (or the union of an MGDA file's encoder and
+    head dicts), every key with the ``module.`` prefix (added where a file saved without
+    ``DataParallel`` lacks it)."""
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint file not found: {path}")
     try:
@@ -165,22 +180,36 @@ def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
         ) from err
     except (RuntimeError, EOFError, OSError) as err:
         raise OfficialCheckpointError(f"{path}: not a readable torch checkpoint: {err}") from err
-    if not isinstance(checkpoint, dict) or STATE_DICT_KEY not in checkpoint:
+    mgda = isinstance(checkpoint, dict) and all(k in checkpoint for k in MGDA_KEYS)
+    if not isinstance(checkpoint, dict) or not (STATE_DICT_KEY in checkpoint or mgda):
         found = sorted(checkpoint)[:_SHOW] if isinstance(checkpoint, dict) else type(checkpoint)
         raise OfficialCheckpointError(
-            f"{path}: foreign checkpoint, expected a dict with {STATE_DICT_KEY!r}, found {found}"
+            f"{path}: foreign checkpoint, expected a dict with {STATE_DICT_KEY!r} (or, from the "
+            f"MGDA scripts, {' and '.join(repr(k) for k in MGDA_KEYS)}), found {found}"
         )
-    raw = checkpoint[STATE_DICT_KEY]
+    state: dict[str, torch.Tensor] = {}
+    for part in MGDA_KEYS if STATE_DICT_KEY not in checkpoint else (STATE_DICT_KEY,):
+        for key, value in _tensors(path, part, checkpoint[part]).items():
+            if key in state:
+                raise OfficialCheckpointError(
+                    f"{path}: key {key!r} is in both {MGDA_KEYS[0]!r} and {MGDA_KEYS[1]!r}"
+                )
+            state[key] = value
+    return state
+
+
+def _tensors(path: Path, part: str, raw: object) -> dict[str, torch.Tensor]:
+    """The ``part`` dict of a checkpoint, every key with the ``module.`` prefix."""
     if not isinstance(raw, dict):
         raise OfficialCheckpointError(
-            f"{path}: foreign checkpoint, {STATE_DICT_KEY!r} is a {type(raw).__name__}, "
+            f"{path}: foreign checkpoint, {part!r} is a {type(raw).__name__}, "
             "expected a dict of tensors"
         )
     state = {}
     for key, value in raw.items():
         if not isinstance(key, str) or not isinstance(value, torch.Tensor):
             raise OfficialCheckpointError(
-                f"{path}: {STATE_DICT_KEY!r} entry {key!r} is a {type(value).__name__}, "
+                f"{path}: {part!r} entry {key!r} is a {type(value).__name__}, "
                 "expected a tensor under a string key"
             )
         state[key if key.startswith(DATA_PARALLEL_PREFIX) else DATA_PARALLEL_PREFIX + key] = value
