@@ -9,3 +9,4 @@ terms:
     weight: 0.1
     grid: ${data.grid}
     mode: bilinear     # or nearest
+    warp: rigid        # or release: the authors' warp, value for value (README)

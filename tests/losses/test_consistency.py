@@ -12,6 +12,7 @@ from motionnet_pl.losses.consistency import (
     BackgroundTemporalLoss,
     ForegroundTemporalLoss,
     SpatialConsistencyLoss,
+    release_warp,
 )
 from motionnet_pl.models.output import MotionNetOutput
 
@@ -332,3 +333,75 @@ def test_full_segment_tables_give_the_compact_values(monkeypatch):
             torch.testing.assert_close(gf, gc, atol=1e-6, rtol=1e-5)
     assert any(v.item() > 0 for v, _ in compact) is False  # the second case has no instance
     assert all(v.item() > 0 for v, _ in values(inst1, inst2))
+
+
+# The release's warp (warp="release"): hand-made marker cases.
+def test_release_warp_moves_the_field_with_the_x_translation_reversed():
+    # M = pose2^-1 pose1 translates by (0.5, 0.25) m = (2, 1) cells. The rigid warp puts a
+    # clip-1 cell (6, 7) at (8, 8) in clip 2; the release's at (6 - 2, 7 + 1) = (4, 8).
+    marker = torch.zeros(1, 1, 2, 16, 16)
+    marker[0, 0, :, 6, 7] = torch.tensor([1.0, 0.5])
+    cls = torch.zeros(1, 16, 16)
+    cls[0, 6, 7] = 2.0
+    pose2 = pose(tx=-0.5, ty=-0.25)
+    moved, cls_moved = release_warp(marker, cls, pose(), pose2, GRID)
+    assert moved[0, 0, :, 4, 8].tolist() == [1.0, 0.5]
+    assert moved.abs().sum().item() == pytest.approx(1.5)
+    assert cls_moved[0, 4, 8] == 2.0 and cls_moved.sum() == 2.0
+    term = BackgroundTemporalLoss(grid=GRID)
+    sample, _ = term._sampling_grid(pose(), pose2, 16, 16, torch.float32)
+    rigid = torch.nn.functional.grid_sample(marker[:, 0], sample, align_corners=False)
+    assert rigid[0, :, 8, 8].tolist() == [1.0, 0.5]
+
+
+def test_release_warp_ignores_the_rotation_for_positions_and_turns_vectors_by_its_transpose():
+    # Sensor 2 yawed by +90 degrees, no translation: M's rotation is R(-90); the release keeps
+    # the marker where it is and turns (1, 0) by R(-90)^T = R(+90): (0, 1). (The rigid warp
+    # moves the cell and turns the vector by R(-90): see the test above of the rigid term.)
+    marker = torch.zeros(1, 1, 2, 16, 16)
+    marker[0, 0, 0, 6, 7] = 1.0
+    moved, _ = release_warp(marker, torch.zeros(1, 16, 16), pose(), pose(yaw=math.pi / 2), GRID)
+    torch.testing.assert_close(moved[0, 0, :, 6, 7], torch.tensor([0.0, 1.0]), atol=1e-6, rtol=0)
+    assert moved.abs().sum().item() == pytest.approx(1.0, abs=1e-5)
+
+
+def test_release_warp_rotates_the_class_map_about_image_pixel_119_5():
+    # 256 x 256 grid. Image pixel (col, row) = (i, 255 - j), metric g = 0.25 * (q - 119.5).
+    # Sensor 2 yawed by -90 degrees: M's rotation R(+90); output g samples R g. The clip-1
+    # marker at image (129, 119), g1 = (2.375, -0.125), appears where R g = g1:
+    # g = R^T g1 = (-0.125, -2.375) -> image (119, 110) -> cell (119, 145).
+    cls = torch.zeros(1, 256, 256)
+    cls[0, 129, 255 - 119] = 3.0
+    field = torch.zeros(1, 1, 2, 256, 256)
+    _, moved = release_warp(field, cls, pose(), pose(yaw=-math.pi / 2), Grid())
+    assert moved[0, 119, 145] == 3.0 and moved.sum() == 3.0
+    # About the grid's own centre (pixel 127.5) it would be (127, 137): another place.
+    assert moved[0, 127, 137] == 0.0
+
+
+def test_release_term_value_matches_the_release_on_hand_cases():
+    rel1 = torch.randn(1, S, 2, 16, 16, generator=torch.Generator().manual_seed(4))
+    # Sensor 2 is 0.5 m along +x: the rigid warp matches clip-2 cell i with clip-1 cell i + 2,
+    # the release with clip-1 cell i - 2.
+    rel2 = torch.randn_like(rel1)
+    rel2[:, : S - 1, :, 2:] = rel1[:, 1:, :, :14]
+    release = BackgroundTemporalLoss(grid=GRID, warp="release")
+    rigid = BackgroundTemporalLoss(grid=GRID)
+    batch = bt_batch(rel2, pose(), pose(tx=0.5))
+    assert release(out(rel1), batch).item() == pytest.approx(0.0, abs=1e-6)
+    assert rigid(out(rel1), batch).item() > 0.1
+    # Its mask keeps a non-empty clip-2 cell with a soft label where clip 1 has none either:
+    # one such cell, cumulative x 0.1 k apart at step k = 1..19 (the release's 19 steps):
+    # (sum_{k<=9} 0.5 (0.1 k)^2 + sum_{k>=10} (0.1 k - 0.5)) / 19 = (1.425 + 9.5) / 19.
+    rel1 = torch.zeros(1, S, 2, 16, 16)
+    rel1[0, 1:, 0, 5, 5] = 0.1
+    soft = torch.zeros(1, 5, 16, 16)
+    soft[0, 0, 5, 5] = soft[0, 1, 5, 5] = 0.5
+    only = torch.zeros(1, 16, 16, dtype=torch.bool)
+    only[0, 5, 5] = True
+    batch = bt_batch(torch.zeros_like(rel1), pose(), pose(), cat2=soft, non_empty2=only)
+    batch["cat"], batch["non_empty"] = soft.clone(), only.clone()
+    assert release(out(rel1), batch).item() == pytest.approx((1.425 + 9.5) / 19, rel=1e-5)
+    assert rigid(out(rel1), batch).item() == 0.0
+    with pytest.raises(ValueError, match="warp must be one of"):
+        BackgroundTemporalLoss(grid=GRID, warp="mirror")

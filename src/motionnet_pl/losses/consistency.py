@@ -214,6 +214,69 @@ class ForegroundTemporalLoss(LossTerm):
         return torch.where(counted, per_inst, per_inst.new_zeros(())).sum() / n.clamp(min=1.0)
 
 
+WARPS = ("rigid", "release")
+# The release's image origin: the pixel whose centre is its metric origin (120 - 0.5: its
+# 2 / size normalisation puts pixel q at q + 0.5 under align_corners=False).
+RELEASE_CENTRE_PX = 119.5
+
+
+def release_warp(
+    field: torch.Tensor,
+    cls: torch.Tensor,
+    pose1: torch.Tensor,
+    pose2: torch.Tensor,
+    grid: Grid,
+    mode: str = "bilinear",
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Clip 1's field and class map carried into clip 2 as the authors' release does.
+
+    The release draws the BEV as an image whose columns are x (axis H) and whose rows are y
+    reversed (row ``r`` = cell ``W - 1 - r``), with pixel ``q`` at metric position
+    ``s * (q - 119.5)`` (``s`` the cell size), and takes ``M = pose2^-1 pose1`` (clip 1 ->
+    clip 2) with its 2x2 block ``R`` and translation ``t`` in those image coordinates:
+
+    - field ``[B, S, 2, H, W]``: each output pixel ``g`` samples clip 1 at ``g + t`` (``mode``,
+      zeros outside, pixel centres as ``align_corners=False``) and its vectors ``v`` become
+      ``R^T v``;
+    - class map ``cls [B, H, W]``: each output pixel samples clip 1 at ``R g + t`` by the
+      nearest pixel (ties to even), zeros outside.
+
+    Returns the warped ``[B, S, 2, H, W]`` field and ``[B, H, W]`` class map.
+    """
+    b, s, _, h, w = field.shape
+    m = torch.linalg.solve(pose2.to(torch.float64), pose1.to(torch.float64))  # clip 1 -> 2
+    rot, t = m[:, :2, :2], m[:, :2, 3]
+    sx, sy = grid.voxel_size[0], grid.voxel_size[1]
+    dev = field.device
+    i = torch.arange(h, dtype=torch.float64, device=dev)[:, None].expand(h, w)
+    j = torch.arange(w, dtype=torch.float64, device=dev)[None, :].expand(h, w)
+    col, row = i, (w - 1) - j  # image pixel indices of each cell
+
+    # Field: translation only, in image pixels; back to our (i, j): j = W - 1 - row.
+    col_in = col[None] + t[:, 0, None, None] / sx
+    row_in = row[None] + t[:, 1, None, None] / sy
+    u = (2.0 * col_in + 1.0) / h - 1.0  # along H
+    v = (2.0 * ((w - 1) - row_in) + 1.0) / w - 1.0  # along W
+    sample = torch.stack([v, u], dim=-1).to(field.dtype)
+    moved = F.grid_sample(
+        field.reshape(b, s * 2, h, w), sample, mode=mode, padding_mode="zeros", align_corners=False
+    ).view(b, s, 2, h, w)
+    moved = torch.einsum("bji,bsjhw->bsihw", rot.to(field.dtype), moved)  # v @ R = R^T v
+
+    # Class map: rotation and translation about the image's metric origin.
+    gx = sx * (col - RELEASE_CENTRE_PX)
+    gy = sy * (row - RELEASE_CENTRE_PX)
+    g = torch.stack([gx, gy], dim=-1)  # [H, W, 2]
+    g_in = torch.einsum("bij,hwj->bhwi", rot, g) + t[:, None, None, :]
+    col_n = torch.round(g_in[..., 0] / sx + RELEASE_CENTRE_PX).long()
+    row_n = torch.round(g_in[..., 1] / sy + RELEASE_CENTRE_PX).long()
+    inside = (col_n >= 0) & (col_n < h) & (row_n >= 0) & (row_n < w)
+    i_n = col_n.clamp(0, h - 1)
+    j_n = ((w - 1) - row_n).clamp(0, w - 1)
+    picked = torch.gather(cls.reshape(b, -1), 1, (i_n * w + j_n).reshape(b, -1)).view(b, h, w)
+    return moved, torch.where(inside, picked, picked.new_zeros(()))
+
+
 def _one_hot_class(cat: torch.Tensor, non_empty: torch.Tensor) -> torch.Tensor:
     """[B, H, W] float: 1 + class index of non-empty cells with a one-hot target, else 0."""
     top, idx = cat.max(dim=1)
@@ -238,6 +301,15 @@ class BackgroundTemporalLoss(LossTerm):
 
     ``grid`` (a ``Grid`` or its fields; config: ``${data.grid}``) gives the cell size and the
     crop, to turn cell indices into metres.
+
+    ``warp="release"`` reproduces the authors' release instead (``release_warp``), which
+    differs from the rigid warp above in four ways: it places the samples with the forward
+    transform clip 1 -> clip 2 instead of its inverse, so its x translation has the opposite
+    sign (y, flipped in its image layout, comes out right); it ignores the rotation when placing
+    the field's samples; it rotates the vectors by the transpose of that rotation; and it
+    warps the class map (with the rotation) about the pixel 119.5 of its image, 2 m off the
+    grid's centre on the 256 x 256 grid. Its mask also keeps the non-empty clip-2 cells with a
+    soft label where the warped clip-1 map is 0 (no one-hot class) too.
     """
 
     needs_pair = True
@@ -249,13 +321,17 @@ class BackgroundTemporalLoss(LossTerm):
         mode: str = "bilinear",
         name: str = "bg_temporal",
         task: str | None = None,
+        warp: str = "rigid",
     ) -> None:
         super().__init__(name, weight, task)
         if mode not in ("bilinear", "nearest"):
             raise ValueError(
                 f"loss term {name!r}: mode must be 'bilinear' or 'nearest', got {mode!r}"
             )
+        if warp not in WARPS:
+            raise ValueError(f"loss term {name!r}: warp must be one of {WARPS}, got {warp!r}")
         self.mode = mode
+        self.warp = warp
         if grid is None:
             grid = Grid()
         elif not isinstance(grid, Grid):
@@ -304,23 +380,34 @@ class BackgroundTemporalLoss(LossTerm):
             check_shape(self.name, f"batch['pair'][{key!r}]", pair[key], (b, 4, 4))
         cum1 = torch.cumsum(rel1[:, 1:], dim=1)  # [B, S-1, 2, H, W]
         cum2 = torch.cumsum(rel2[:, :-1], dim=1)
-        sample, rot = self._sampling_grid(
-            batch["sensor_to_global"], pair["sensor_to_global"], h, w, rel1.dtype
-        )
-        warped = F.grid_sample(
-            cum1.reshape(b, (s - 1) * 2, h, w),
-            sample,
-            mode=self.mode,
-            padding_mode="zeros",
-            align_corners=False,
-        ).view(b, s - 1, 2, h, w)
-        warped = torch.einsum("bij,bsjhw->bsihw", rot, warped)
         cls1 = _one_hot_class(batch["cat"].to(rel1.dtype), batch["non_empty"])
         cls2 = _one_hot_class(pair["cat"].to(rel1.dtype), pair["non_empty"])
-        cls1_warped = F.grid_sample(
-            cls1[:, None], sample, mode="nearest", padding_mode="zeros", align_corners=False
-        )[:, 0]
-        mask = (cls2 > 0) & (cls1_warped == cls2)
+        if self.warp == "release":
+            warped, cls1_warped = release_warp(
+                cum1,
+                cls1,
+                batch["sensor_to_global"],
+                pair["sensor_to_global"],
+                self.grid,
+                self.mode,
+            )
+            mask = pair["non_empty"].bool() & (cls1_warped == cls2)
+        else:
+            sample, rot = self._sampling_grid(
+                batch["sensor_to_global"], pair["sensor_to_global"], h, w, rel1.dtype
+            )
+            warped = F.grid_sample(
+                cum1.reshape(b, (s - 1) * 2, h, w),
+                sample,
+                mode=self.mode,
+                padding_mode="zeros",
+                align_corners=False,
+            ).view(b, s - 1, 2, h, w)
+            warped = torch.einsum("bij,bsjhw->bsihw", rot, warped)
+            cls1_warped = F.grid_sample(
+                cls1[:, None], sample, mode="nearest", padding_mode="zeros", align_corners=False
+            )[:, 0]
+            mask = (cls2 > 0) & (cls1_warped == cls2)
         err = F.smooth_l1_loss(warped, cum2, reduction="none", beta=1.0).sum(dim=2)
         total = torch.where(mask[:, None], err, err.new_zeros(())).sum()
         n = mask.sum().to(err.dtype) * (s - 1)
