@@ -193,14 +193,40 @@ def test_bad_sweep_file_is_a_counted_skip_or_raises(root, tmp_path):
 
 
 def test_short_and_absent_scenes_are_reported(root, tmp_path):
-    splits = {"train": ["synth-0000", "scene-0999"]}
+    # val keeps its clips; train's only scene is too short for 80 sweeps of history.
+    splits = {"train": ["synth-0000", "scene-0999"], "val": ["synth-0001"]}
     manifest = preprocess(
         root, tmp_path, grid=GRID, splits=splits, history_train=80, progress=False
     )
     assert manifest["counts"]["train"] == {"scenes": 1, "clips": 0, "pairs": 0}
+    assert manifest["counts"]["val"]["clips"] == 2
     items = {s["item"]: s["reason"] for s in manifest["skipped"]}
     assert "1 of 2 listed scenes are not in the dataset: scene-0999" in items["split train"]
     assert "scene too short for a clip: 71 sweeps" in items["synth-0000"]
+    assert manifest["skipped_kinds"] == {
+        "split lists scenes not in the dataset": 1,
+        "scene too short": 1,
+    }
+
+
+def test_a_cache_left_without_clips_is_an_error_naming_why(root, tmp_path):
+    splits = {"train": ["synth-0000", "scene-0999"]}
+    with pytest.raises(CacheError) as err:
+        preprocess(root, tmp_path, grid=GRID, splits=splits, history_train=80, progress=False)
+    text = str(err.value)
+    assert text.startswith(f"no clips for the cache at {tmp_path} (1 scenes tried): ")
+    assert "1 scene too short (e.g. synth-0000: scene too short for a clip: 71 sweeps, " in text
+    assert "scene-0999" in text
+    assert not (tmp_path / cache.MANIFEST_NAME).exists()  # no manifest of an empty cache
+
+
+def test_a_frame_spacing_that_leaves_every_scene_too_short_is_one_line(root, tmp_path, capsys):
+    # 5 frames 20 sweeps apart need 81 sweeps back: both 71-sweep scenes are too short.
+    args = ["preprocess", "--root", str(root), "--out", str(tmp_path), "--spacing", "20"]
+    assert cli_main([*args, "--grid-crop", "16", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no clips for the cache" in err
+    assert "2 scene too short" in err and "frame_spacing 20" in err
 
 
 def test_load_cache(built, tmp_path):

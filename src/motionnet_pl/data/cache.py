@@ -102,10 +102,34 @@ def _open(path: str | Path, mode: str = "rb"):
     return fsspec.open(path, mode).open()
 
 
+def check_name(name: object, what: str) -> str:
+    """``name`` when it is a plain file name (one path component), else ``CacheError``.
+
+    Split, scene and clip names become folders and files under the cache: an absolute path,
+    ``..``, a separator or a NUL byte would put them outside it (or nowhere), so such a name is
+    refused, naming ``what`` and the name.
+    """
+    if (
+        not isinstance(name, str)
+        or name in ("", ".", "..")
+        or "/" in name
+        or "\\" in name
+        or "\0" in name
+    ):
+        raise CacheError(
+            f"{what} {name!r} is not a plain file name (no '/', '\\', NUL, '.' or '..'): "
+            "it would be read or written outside the cache"
+        )
+    return name
+
+
 def clip_path(cache_dir: str | Path, split: str, clip_id: str) -> str | Path:
     """``<cache>/<split>/<scene name>/<clip id>.npz``; the clip id is ``<scene>_<index:04d>``.
-    A ``Path`` for a local cache, a URL for a cache given as an fsspec URI."""
-    scene = clip_id.rsplit("_", 1)[0]
+    A ``Path`` for a local cache, a URL for a cache given as an fsspec URI. A split or clip id
+    that is not a plain name (``check_name``) is refused: the path stays inside the cache."""
+    check_name(split, "split name")
+    check_name(clip_id, "clip id")
+    scene = check_name(clip_id.rsplit("_", 1)[0], "scene name of clip id")
     return join(cache_dir, split, scene, f"{clip_id}.npz")
 
 
@@ -146,8 +170,12 @@ def _atomic_write(path: Path, write) -> None:
     """
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=TEMP_PREFIX + path.name + ".", dir=path.parent)
+        # The writer's pid in the name: remove_temp_files leaves a live writer's files alone.
+        prefix = f"{TEMP_PREFIX}{path.name}.{os.getpid()}."
+        fd, tmp = tempfile.mkstemp(prefix=prefix, dir=path.parent)
         try:
+            # mkstemp makes 0600 files; a cache shared by a team follows the umask instead.
+            os.fchmod(fd, 0o666 & ~current_umask())
             with os.fdopen(fd, "wb") as f:
                 write(f)
                 f.flush()
@@ -329,11 +357,47 @@ def is_valid_clip(
     return True
 
 
+def current_umask() -> int:
+    """The process's umask (read from /proc on Linux, else set and restored at once)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _temp_owner(name: str) -> int | None:
+    """The writer pid in a temp file name ``.tmp-<name>.<pid>.<random>`` (None: none given)."""
+    parts = name[len(TEMP_PREFIX) :].split(".")
+    return int(parts[-2]) if len(parts) >= 3 and parts[-2].isdigit() else None
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process
+    return True
+
+
 def remove_temp_files(cache_dir: str | Path) -> int:
-    """Delete the temp files a killed writer left under ``cache_dir``; returns how many."""
+    """Delete the temp files killed writers left under ``cache_dir``; returns how many.
+
+    A temp file is owned by the process named in it: one whose writer is still running (this
+    process, or another one writing into the same cache) is kept.
+    """
     count = 0
     for p in Path(cache_dir).rglob(TEMP_PREFIX + "*"):
-        if p.is_file():
+        owner = _temp_owner(p.name)
+        if p.is_file() and (owner is None or not _alive(owner)):
             p.unlink(missing_ok=True)
             count += 1
     return count
@@ -350,9 +414,16 @@ def fingerprint(config: dict) -> str:
 
 
 def write_json(path: str | Path, obj) -> None:
-    """Write ``obj`` as indented JSON, atomically."""
+    """Write ``obj`` as indented JSON, atomically; a file that already holds exactly these
+    bytes is left untouched (a finished cache is then never written: read-only mounts work)."""
+    path = Path(path)
     data = (json.dumps(obj, indent=1, sort_keys=False) + "\n").encode()
-    _atomic_write(Path(path), lambda f: f.write(data))
+    try:
+        if path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
+            return
+    except OSError:
+        pass  # unreadable: write it anew (the write names the file if that fails too)
+    _atomic_write(path, lambda f: f.write(data))
 
 
 def read_json(path: str | Path):

@@ -21,7 +21,7 @@ Boxes are rows of 10 floats (centre xyz, size wlh, quaternion wxyz), as in ``geo
 from __future__ import annotations
 
 import json
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
@@ -89,6 +89,23 @@ class PointCloudError(NuScenesFormatError):
 
 class NuScenesCategoryError(NuScenesFormatError, UnknownCategoryError):
     """An instance whose category is not an official nuScenes category."""
+
+
+class NuScenesValueError(NuScenesFormatError):
+    """A non-finite or degenerate number: a pose translation or rotation, a box centre, size
+    or quaternion. The message names the table, the record's token and the field; the clips
+    that need the record are dropped (preprocessing counts them), the rest of the dataset is
+    used."""
+
+
+# Smallest quaternion norm taken as a rotation; below it the quaternion is degenerate (zero).
+_MIN_QUAT_NORM = 1e-6
+# sample_annotation fields of a box row [10]: (field, columns, expected).
+_BOX_FIELDS = (
+    ("translation", slice(0, 3), "3 finite floats (metres)"),
+    ("size", slice(3, 6), "3 finite sizes > 0 (w, l, h, metres)"),
+    ("rotation", slice(6, 10), "a non-zero quaternion of 4 finite floats (w, x, y, z)"),
+)
 
 
 def read_pcd_bin(
@@ -238,7 +255,7 @@ class NuScenesReader:
         """Points float32 ``[N, 5]`` (x, y, z, intensity, ring) of a sweep, in its sensor frame."""
         sd = self._sample_data(sd)
         points, dropped = read_pcd_bin(
-            self.root / sd["filename"], nan_policy=self.nan_policy, allow_empty=self.allow_empty
+            self._data_file(sd), nan_policy=self.nan_policy, allow_empty=self.allow_empty
         )
         if dropped:
             self.dropped_nonfinite[sd["filename"]] = dropped
@@ -290,6 +307,7 @@ class NuScenesReader:
         sd = self._sample_data(sd)
         sample = self.get("sample", sd["sample_token"])
         rows = self._sample_ann_rows(sample["token"])
+        self._check_boxes(rows)
         tokens = self._ann_instance[rows]
         boxes = self._ann_box[rows].copy()
         if sample["prev"] and not sd.get("is_key_frame", False) and len(rows):
@@ -306,6 +324,7 @@ class NuScenesReader:
             src = np.array([prev_row_of.get(tok, -1) for tok in tokens], dtype=np.int64)
             has_prev = src >= 0
             if frac < 1.0 and has_prev.any():
+                self._check_boxes(src[has_prev])
                 before = self._ann_box[src[has_prev]]
                 after = boxes[has_prev]
                 after[:, :3] = (1.0 - frac) * before[:, :3] + frac * after[:, :3]
@@ -324,8 +343,9 @@ class NuScenesReader:
             except UnknownCategoryError as err:
                 raise NuScenesCategoryError(
                     f"instance {instance_token} has category {category['name']!r} "
-                    f"(category token {category['token']}): {err}; "
-                    "pass strict_categories=False to map it to 'others'"
+                    f"(category token {category['token']}): {err}; to map it to 'others' set "
+                    "data.strict_categories=false (motionnet-data preprocess "
+                    "--no-strict-categories, NuScenesReader(strict_categories=False))"
                 ) from None
             self._class_of_instance[instance_token] = cls
         return cls
@@ -334,6 +354,33 @@ class NuScenesReader:
 
     def _sample_data(self, sd: dict | str) -> dict:
         return self.get("sample_data", sd) if isinstance(sd, str) else sd
+
+    def _data_file(self, sd: dict) -> Path:
+        """``root / filename`` of a sample_data record, refused unless ``filename`` is a
+        relative path that stays inside the root (no ``..``, not absolute). Symbolic links
+        below the root are followed: datasets are often linked in from other disks."""
+        name = sd.get("filename")
+        parts = PurePosixPath(name).parts if isinstance(name, str) else ()
+        if not parts or name.startswith("/") or ".." in parts or "\0" in name:
+            raise NuScenesFormatError(
+                f"table 'sample_data' record {sd.get('token')}: field 'filename' = {name!r} "
+                f"is not a relative path inside the dataset root {self.root} "
+                "(absolute paths and '..' are refused)"
+            )
+        return self.root / name
+
+    def _check_boxes(self, rows: np.ndarray) -> None:
+        """Raise ``NuScenesValueError`` naming the first annotation of ``rows`` whose box is
+        non-finite or degenerate (see ``_box_faults``)."""
+        bad = rows[self._ann_fault[rows] >= 0]
+        if len(bad):
+            row = int(bad[0])
+            name, cols, expected = _BOX_FIELDS[self._ann_fault[row]]
+            ann = self._tables["sample_annotation"][row]
+            raise NuScenesValueError(
+                f"table 'sample_annotation' record {ann['token']}: field {name!r} is "
+                f"{self._ann_box[row, cols].tolist()}, expected {expected}"
+            )
 
     def _sample_ann_rows(self, sample_token: str) -> np.ndarray:
         pos = self._sample_pos.get(sample_token)
@@ -346,6 +393,7 @@ class NuScenesReader:
         anns = self._tables["sample_annotation"]
         path = self.root / self.version / "sample_annotation.json"
         self._ann_box = _box_array(anns, path)
+        self._ann_fault = _box_faults(self._ann_box)
         self._ann_instance = np.array([a["instance_token"] for a in anns], dtype=object)
         samples = self._tables["sample"]
         self._sample_pos = {s["token"]: i for i, s in enumerate(samples)}
@@ -471,16 +519,45 @@ def _timestamp(record: dict, table: str) -> int:
 
 
 def _pose_matrix(record: dict, table: str, inverse: bool = False) -> np.ndarray:
-    """4x4 of a record's ``translation`` (metres) and ``rotation`` (wxyz), or its inverse."""
-    t = np.asarray(record.get("translation"), dtype=np.float64)
-    q = np.asarray(record.get("rotation"), dtype=np.float64)
-    if t.shape != (3,) or q.shape != (4,) or not np.isfinite(q).all() or not q.any():
-        raise NuScenesFormatError(
-            f"table {table!r} record {record.get('token')}: expected 'translation' of 3 floats "
-            f"and a non-zero 'rotation' of 4 (w, x, y, z), got {record.get('translation')!r}, "
-            f"{record.get('rotation')!r}"
-        )
-    return transform_matrix(t, q, inverse=inverse)
+    """4x4 of a record's ``translation`` (metres) and ``rotation`` (wxyz), or its inverse.
+
+    ``NuScenesFormatError`` for a field of the wrong form, ``NuScenesValueError`` for a
+    non-finite translation or a non-finite or zero rotation; both name table, token, field.
+    """
+    fields = (
+        ("translation", 3, "3 finite floats (metres)"),
+        ("rotation", 4, "a non-zero quaternion of 4 finite floats (w, x, y, z)"),
+    )
+    values = []
+    for name, size, expected in fields:
+        raw = record.get(name)
+        where = f"table {table!r} record {record.get('token')}: field {name!r} is {raw!r}"
+        try:
+            v = np.asarray(raw, dtype=np.float64)
+        except (TypeError, ValueError):
+            v = np.empty(0)
+        if v.shape != (size,):
+            raise NuScenesFormatError(f"{where}, expected {expected}")
+        if not np.isfinite(v).all() or (size == 4 and np.linalg.norm(v) < _MIN_QUAT_NORM):
+            raise NuScenesValueError(f"{where}, expected {expected}")
+        values.append(v)
+    return transform_matrix(values[0], values[1], inverse=inverse)
+
+
+def _box_faults(boxes: np.ndarray) -> np.ndarray:
+    """int8 ``[A]``: per box row, the index into ``_BOX_FIELDS`` of its first bad field (a
+    non-finite value, a size <= 0, a quaternion of norm < ``_MIN_QUAT_NORM``), -1 if none."""
+    finite = np.isfinite(boxes)
+    bad = np.stack(
+        [
+            ~finite[:, 0:3].all(axis=1),
+            ~finite[:, 3:6].all(axis=1) | ~(boxes[:, 3:6] > 0).all(axis=1),
+            ~finite[:, 6:10].all(axis=1)
+            | ~(np.linalg.norm(np.nan_to_num(boxes[:, 6:10]), axis=1) >= _MIN_QUAT_NORM),
+        ],
+        axis=1,
+    )
+    return np.where(bad.any(axis=1), bad.argmax(axis=1), -1).astype(np.int8)
 
 
 def _box_array(anns: list[dict], path: Path) -> np.ndarray:

@@ -28,7 +28,13 @@ from motionnet_pl.data.bev import occupancy
 from motionnet_pl.data.cache import CacheError
 from motionnet_pl.data.geometry import transform_boxes
 from motionnet_pl.data.grid import Grid
-from motionnet_pl.data.nuscenes import NuScenesReader
+from motionnet_pl.data.nuscenes import (
+    NuScenesCategoryError,
+    NuScenesFormatError,
+    NuScenesReader,
+    NuScenesValueError,
+    PointCloudError,
+)
 from motionnet_pl.data.representation import (
     POINT_REPRESENTATIONS,
     cap_points,
@@ -38,10 +44,12 @@ from motionnet_pl.data.representation import (
 )
 from motionnet_pl.data.sync import ICPSettings, resolve_sync, synchronised_frames
 from motionnet_pl.data.targets import compute_sparse_targets
+from motionnet_pl.utils.locks import file_lock
 
 log = logging.getLogger(__name__)
 
 CACHE_FORMAT = 1
+LOCK_NAME = ".preprocess.lock"  # in the cache folder: one builder at a time
 SPLIT_NAMES = ("train", "val", "test")
 # Errors a bad scene or clip raises (format, point cloud, category, cache); other exceptions are
 # bugs and always propagate.
@@ -83,7 +91,8 @@ class ClipSettings:
     holds the effective mode and ``ego_compensation`` is ``sync != "none"``. ``representation``
     (``bev``, ``voxel``, ``pillar``) and ``input_voxel_scale`` (input voxel = grid voxel x scale)
     choose the input; ``max_points`` caps the points kept per frame for the point encoders
-    (0 = all).
+    (0 = all). ``strict_categories`` False maps category names outside the official list to
+    "others" (``classes.category_to_class``) instead of dropping the clips that show them.
     """
 
     grid: Grid = field(default_factory=Grid)
@@ -96,6 +105,7 @@ class ClipSettings:
     input_voxel_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
     max_points: int = 0
     icp: ICPSettings = field(default_factory=ICPSettings)
+    strict_categories: bool = True
 
     def __post_init__(self) -> None:
         for name in ("num_frames", "frame_spacing", "future_steps"):
@@ -142,6 +152,8 @@ class ClipSettings:
             extra["input_grid"] = self.input_grid.to_dict()
         if self.points:
             extra["points"] = {"max_points": int(self.max_points)}
+        if not self.strict_categories:
+            extra["unknown_categories"] = "others"
         return extra
 
 
@@ -280,11 +292,46 @@ _WORKER: dict = {}
 
 def _worker_init(job: _Job) -> None:
     _WORKER["job"] = job
-    _WORKER["reader"] = NuScenesReader(job.root, job.version)
+    _WORKER["reader"] = _reader(job.root, job.version, job.settings)
+
+
+def _reader(root: str | Path, version: str | None, settings: ClipSettings) -> NuScenesReader:
+    return NuScenesReader(root, version, strict_categories=settings.strict_categories)
+
+
+# Skip kinds, most specific first: the summary counts skipped items by these.
+_SKIP_KINDS: tuple[tuple[type[BaseException], str], ...] = (
+    (NuScenesValueError, "non-finite or degenerate value"),
+    (NuScenesCategoryError, "unknown category"),
+    (PointCloudError, "bad point cloud"),
+    (CacheError, "bad name or cache file"),
+    (NuScenesFormatError, "bad table"),
+)
+TOO_SHORT = "scene too short"
+NOT_IN_DATASET = "split lists scenes not in the dataset"
 
 
 def _skip(item: str, err: BaseException) -> dict:
-    return {"item": item, "reason": f"{type(err).__name__}: {err}"}
+    kind = next((k for t, k in _SKIP_KINDS if isinstance(err, t)), type(err).__name__)
+    return {"item": item, "reason": f"{type(err).__name__}: {err}", "kind": kind}
+
+
+def skipped_summary(skipped: list[dict]) -> dict[str, int]:
+    """Skipped items per kind (``kind`` of each entry; older manifests: "other")."""
+    out: dict[str, int] = {}
+    for entry in skipped:
+        kind = entry.get("kind", "other")
+        out[kind] = out.get(kind, 0) + 1
+    return out
+
+
+def _describe_skips(skipped: list[dict]) -> str:
+    """``2 scene too short (synth-0000: scene too short ...); 1 ...``: one example per kind."""
+    parts = []
+    for kind, n in skipped_summary(skipped).items():
+        first = next(e for e in skipped if e.get("kind", "other") == kind)
+        parts.append(f"{n} {kind} (e.g. {first['item']}: {first['reason']})")
+    return "; ".join(parts)
 
 
 def _process_scene(task: tuple[str, str]) -> dict:
@@ -299,6 +346,7 @@ def _process_scene(task: tuple[str, str]) -> dict:
     pair = split == "train" and job.train_pairs
     history = job.history[split]
     try:
+        cache.check_name(name, f"scene name in split {split!r}")
         scene = reader.scene_by_name(name)
         sweeps = reader.lidar_sweeps(scene["token"])
         ids = scene_instance_ids(reader, scene)
@@ -316,7 +364,9 @@ def _process_scene(task: tuple[str, str]) -> dict:
                 "item": name,
                 "reason": f"scene too short for a clip: {len(sweeps)} sweeps, a clip needs "
                 f"{history} back (including the current keyframe) and "
-                f"{st.future_steps + int(pair)} forward",
+                f"{st.future_steps + int(pair)} forward (num_frames {st.num_frames}, "
+                f"frame_spacing {st.frame_spacing}, future_steps {st.future_steps})",
+                "kind": TOO_SHORT,
             }
         )
         return res
@@ -435,6 +485,7 @@ def preprocess(
     representation: str = "bev",
     input_voxel_scale: tuple[float, float, float] = (1.0, 1.0, 1.0),
     max_points: int = 0,
+    strict_categories: bool = True,
 ) -> dict:
     """Build (or complete) the clip cache of a nuScenes-format dataset; returns the manifest.
 
@@ -444,8 +495,13 @@ def preprocess(
     are in keyframes (1 = 2 Hz), ``history_*`` in sweeps including the current one.
     ``on_error="skip"`` records a bad scene or clip in ``skipped`` with its reason; ``"raise"``
     lets the error propagate. A cache built with another config is refused (``CacheError``).
-    ``sync``, ``representation``, ``input_voxel_scale`` and ``max_points``: see
-    ``ClipSettings``.
+    ``sync``, ``representation``, ``input_voxel_scale``, ``max_points`` and
+    ``strict_categories``: see ``ClipSettings``.
+
+    One process at a time builds a cache: a second one waits for the first (``utils.locks``),
+    then finds its clips and reuses them. A cache that is already complete is only read (it
+    can sit on a read-only mount). A run that leaves no clip at all raises ``CacheError``
+    naming why the clips were skipped, and writes no manifest.
     """
     if on_error not in ("skip", "raise"):
         raise ValueError(f"on_error must be 'skip' or 'raise', got {on_error!r}")
@@ -461,10 +517,13 @@ def preprocess(
         representation=representation,
         input_voxel_scale=tuple(input_voxel_scale),
         max_points=max_points,
+        strict_categories=strict_categories,
     )
     out = Path(out)
-    reader = NuScenesReader(root, version)
+    reader = _reader(root, version, settings)
     split_scenes = resolve_splits(root, splits)
+    for split in split_scenes:
+        cache.check_name(split, "split name")
     config = build_config(
         root,
         reader.version,
@@ -476,7 +535,33 @@ def preprocess(
         history_train,
         history_eval,
     )
+    job = _Job(
+        root=str(root),
+        version=reader.version,
+        settings=settings,
+        out=str(out),
+        on_error=on_error,
+        train_pairs=train_pairs,
+        strides={
+            s: train_keyframe_stride if s == "train" else eval_keyframe_stride for s in split_scenes
+        },
+        history={s: history_train if s == "train" else history_eval for s in split_scenes},
+    )
     out.mkdir(parents=True, exist_ok=True)
+    with file_lock(out / LOCK_NAME, f"the cache at {out}", optional=True):
+        return _build(job, reader, config, split_scenes, workers, progress)
+
+
+def _build(
+    job: _Job,
+    reader: NuScenesReader,
+    config: dict,
+    split_scenes: dict[str, list[str]],
+    workers: int,
+    progress: bool,
+) -> dict:
+    """``preprocess`` once the cache's lock is held: the clips, then the manifest."""
+    out = Path(job.out)
     _check_or_write_config(out, config)
     cache.remove_temp_files(out)
 
@@ -491,22 +576,11 @@ def preprocess(
                     "item": f"split {split}",
                     "reason": f"{len(absent)} of {len(names)} listed scenes are not in the "
                     f"dataset: {', '.join(absent[:5])}{', ...' if len(absent) > 5 else ''}",
+                    "kind": NOT_IN_DATASET,
                 }
             )
         tasks += [(split, n) for n in names if n in known]
 
-    job = _Job(
-        root=str(root),
-        version=reader.version,
-        settings=settings,
-        out=str(out),
-        on_error=on_error,
-        train_pairs=train_pairs,
-        strides={
-            s: train_keyframe_stride if s == "train" else eval_keyframe_stride for s in split_scenes
-        },
-        history={s: history_train if s == "train" else history_eval for s in split_scenes},
-    )
     results = _run(tasks, job, reader, workers, progress)
 
     order = {t: i for i, t in enumerate(tasks)}
@@ -526,6 +600,11 @@ def preprocess(
         for s, v in manifest_splits.items()
     }
     counts["skipped"] = len(skipped)
+    if not any(c["clips"] for s, c in counts.items() if s != "skipped"):
+        raise CacheError(
+            f"no clips for the cache at {out} ({len(tasks)} scenes tried): "
+            + (_describe_skips(skipped) if skipped else "no scene is listed in the splits")
+        )
     manifest = {
         "format": CACHE_FORMAT,
         "config": config,
@@ -533,12 +612,19 @@ def preprocess(
         "splits": manifest_splits,
         "counts": counts,
         "skipped": skipped,
+        "skipped_kinds": skipped_summary(skipped),
     }
     cache.write_manifest(out, manifest)
     written = sum(r["written"] for r in results)
     reused = sum(r["reused"] for r in results)
+    kinds = ", ".join(f"{n} {k}" for k, n in manifest["skipped_kinds"].items())
     log.info(
-        "cache %s: %d clip files written, %d reused, %d skipped", out, written, reused, len(skipped)
+        "cache %s: %d clip files written, %d reused, %d skipped%s",
+        out,
+        written,
+        reused,
+        len(skipped),
+        f" ({kinds})" if kinds else "",
     )
     return manifest
 

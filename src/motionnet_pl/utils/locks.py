@@ -1,0 +1,89 @@
+"""Advisory file locks for first use shared by concurrent jobs (Linux ``fcntl.flock``).
+
+Generating the synthetic world, building a cache and creating the MLflow store each run under
+one lock file, so that a second job (a joblib multirun, two shells) waits for the first to
+finish instead of reading half-written files. ``flock`` locks belong to the open file: a
+process that dies releases its lock, so a killed job never leaves a stale lock behind. The
+lock files themselves stay (removing them would race with a process that just opened one).
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+# A folder one cannot create a lock file in (read-only mount, no permission) is one nobody
+# else writes to either: callers that only read there may go on without the lock.
+_UNWRITABLE = (errno.EROFS, errno.EACCES, errno.EPERM)
+
+
+def _holder(fd: int) -> str:
+    """The pid the current holder wrote into the lock file, as text ("" when unknown)."""
+    try:
+        text = os.pread(fd, 32, 0).decode(errors="replace").strip()
+    except OSError:
+        return ""
+    return text if text.isdigit() else ""
+
+
+@contextmanager
+def file_lock(path: str | Path, what: str, *, optional: bool = False) -> Iterator[bool]:
+    """Hold an exclusive lock on ``path`` (created if absent, mode from the umask) in the block.
+
+    When another process holds it, prints ``waiting for <what>: <path> is locked by process
+    <pid>`` to stderr once, then blocks until it is free. Yields True once locked. With
+    ``optional``, a lock file that cannot be created because its folder is read-only or not
+    writable yields False instead of raising (the caller then works without the lock).
+    """
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as err:
+        if optional and err.errno in _UNWRITABLE:
+            yield False
+            return
+        raise
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _holder(fd)
+            by = f" by process {holder}" if holder else " by another process"
+            print(f"waiting for {what}: {path} is locked{by}", file=sys.stderr, flush=True)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        try:
+            yield True
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def sqlite_store_lock_path(db_path: str | Path) -> Path:
+    """The lock file guarding the creation of the SQLite MLflow store at ``db_path``."""
+    db_path = Path(db_path)
+    return db_path.with_name(db_path.name + ".lock")
+
+
+def create_sqlite_store(db_path: str | Path) -> None:
+    """Create (or upgrade) the SQLite MLflow store at ``db_path`` under a lock.
+
+    MLflow creates its tables on the first connection; two jobs doing that at once collide on
+    the schema migration. Here the first job creates them while later ones wait, then find the
+    store there and leave it as it is (an existing store, sound or not, is MLflow's to open).
+    """
+    db_path = Path(db_path)
+    with file_lock(sqlite_store_lock_path(db_path), "the MLflow store"):
+        if db_path.is_file() and db_path.stat().st_size > 0:
+            return
+        from mlflow.tracking import MlflowClient
+
+        MlflowClient(tracking_uri=f"sqlite:///{db_path}").search_experiments(max_results=1)
