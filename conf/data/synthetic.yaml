@@ -33,3 +33,4 @@ persistent_workers: false
 pairs: false
 limit_clips: null
 on_bad_clip: raise      # a clip file failing validation at load time: raise | skip (counted)
+strict_categories: true # false: category names outside the official list count as "others"

@@ -7,7 +7,9 @@ the composed config against these schemas before anything is built or written:
   constructor knows), a wrong type, an out-of-range value are refused with the key's full path
   and the expected value, as ``ConfigError("config data.num_frames=9: expected an int in 2..7")``;
 - cross-field rules: the x/y crop is a whole number of voxels, the backbone's frames and height
-  channels match the data, STPN needs H and W divisible by 16.
+  channels match the data, STPN needs H and W divisible by 16, ``metrics.border`` leaves cells
+  to evaluate, and the grid's estimated memory need (``estimate_memory_bytes``) fits the
+  machine's memory.
 
 The schemas are dataclasses (the types and bounds of the fields code reads); a ``_target_`` node
 also accepts every keyword its target takes, so a new constructor argument needs no schema edit.
@@ -18,9 +20,11 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import math
+import os
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
@@ -82,6 +86,7 @@ class DataSchema:
     limit_clips: int | None = _f(None, ge=1)
     on_error: str = _f("skip", choices=("skip", "raise"))
     on_bad_clip: str = _f("raise", choices=("skip", "raise"))
+    strict_categories: bool = True
 
 
 @dataclass
@@ -321,6 +326,97 @@ def _check_node(path: str, node: Mapping[str, Any], schema: type) -> None:
             _check_value(f"{path}.{name}", node[name], hints[name], f.metadata)
 
 
+# Bytes per BEV cell per clip that a training step holds at least (``estimate_memory_bytes``).
+_INPUT_BYTES = 4  # float32 occupancy, per height cell and frame
+_TARGET_BYTES_PER_STEP = 9  # disp float32 x 2 + valid bool, per future step
+_TARGET_BYTES = 37  # cat float32 x 5, non_empty bool, instance and state int64
+# Full-resolution features kept for the backward pass (float32 values per cell): per frame,
+# two 32-channel convs, each with its BatchNorm output; once, the last decoder level (64-channel
+# concatenation, two 32-channel convs with BN) and the three heads (32-channel conv + BN,
+# then 5 + 2 + 40 outputs). Coarser levels and the optimizer's state come on top.
+_FEATURES_PER_FRAME = 2 * 2 * 32
+_FEATURES_ONCE = 64 + 2 * 2 * 32 + 3 * 2 * 32 + 5 + 2 + 40
+
+
+def estimate_memory_bytes(cells: int, height: int, frames: int, future_steps: int, clips: int):
+    """Lower bound of the memory (bytes) one training batch needs on a BEV grid of ``cells``
+    (H x W) cells and ``height`` (Z) height cells: the dense input ``[clips, T, Z, H, W]``, the
+    dense targets and the network's full-resolution features, per clip of the batch.
+
+    Per cell and clip: ``4 T Z + 9 F + 37 + 4 (128 T + 431)`` bytes, e.g. 4,761 for
+    T = 5, Z = 13, F = 20.
+    """
+    per_cell = (
+        _INPUT_BYTES * frames * height
+        + _TARGET_BYTES_PER_STEP * future_steps
+        + _TARGET_BYTES
+        + 4 * (_FEATURES_PER_FRAME * frames + _FEATURES_ONCE)
+    )
+    return int(cells) * int(clips) * per_cell
+
+
+def machine_memory_bytes() -> int | None:
+    """Physical memory of this machine (bytes), or the cgroup's limit when lower; None when
+    neither can be read."""
+    limits = []
+    try:
+        limits.append(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        pass
+    try:
+        text = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        if text.isdigit():
+            limits.append(int(text))
+    except OSError:
+        pass
+    return min(limits) if limits else None
+
+
+def _bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if n < 1000:
+            return f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n:.1f} TB"
+
+
+def _check_memory(data: Mapping[str, Any], cells: dict[str, int]) -> None:
+    """Refuse a grid whose estimated need (``estimate_memory_bytes``) exceeds the machine's."""
+    if not all(k in cells for k in ("x_range", "y_range", "z_range")):
+        return
+    h, w, z = cells["x_range"], cells["y_range"], cells["z_range"]
+    frames, steps = int(data.get("num_frames", 5)), int(data.get("future_steps", 20))
+    batch = int(data.get("batch_size", 8)) * (2 if data.get("pairs") else 1)
+    clips = max(batch, int(data.get("eval_batch_size", 1)))
+    need = estimate_memory_bytes(h * w, z, frames, steps, clips)
+    have = machine_memory_bytes()
+    if have is not None and need > have:
+        _fail(
+            "data.grid.voxel_size",
+            data.get("grid", {}).get("voxel_size"),
+            f"a grid that fits in memory: {h} x {w} x {z} cells, {frames} frames and "
+            f"{clips} clips per batch need about {_bytes(need)} (estimate: input, targets and "
+            f"the network's full-resolution features), more than this machine's "
+            f"{_bytes(have)}; use a coarser data.grid.voxel_size, a smaller crop or a smaller "
+            "data.batch_size",
+        )
+
+
+def _check_border(metrics: Mapping[str, Any], cells: dict[str, int]) -> None:
+    """``metrics.border`` cells dropped on each side must leave at least one cell."""
+    border = metrics.get("border") if isinstance(metrics, Mapping) else None
+    if not isinstance(border, int) or isinstance(border, bool) or "x_range" not in cells:
+        return
+    h, w = cells["x_range"], cells.get("y_range", cells["x_range"])
+    if border < 0 or 2 * border >= min(h, w):
+        _fail(
+            "metrics.border",
+            border,
+            f"a value in 0..{(min(h, w) - 1) // 2}: {border} cells dropped on each side of the "
+            f"{h} x {w} cells of data.grid leave none to evaluate",
+        )
+
+
 def _cross_checks(groups: dict[str, Any]) -> None:
     data, model = groups.get("data") or {}, groups.get("model") or {}
     grid = data.get("grid") or {}
@@ -369,6 +465,9 @@ def _cross_checks(groups: dict[str, Any]) -> None:
     steps = data.get("future_steps", 20)
     if "future_steps" in heads and heads["future_steps"] != steps:
         _fail("model.heads.future_steps", heads["future_steps"], f"data.future_steps={steps}")
+    _check_border(groups.get("metrics") or {}, cells)
+    if data:
+        _check_memory(data, cells)
 
 
 def validate_config(cfg: DictConfig) -> None:
@@ -389,4 +488,10 @@ def validate_config(cfg: DictConfig) -> None:
             _fail(name, node, "a mapping")
         # The static model and other networks without backbone/heads skip those schemas.
         _check_node(name, node, schema)
+    metrics = cfg.get("metrics")
+    if metrics is not None:
+        try:
+            groups["metrics"] = OmegaConf.to_container(metrics, resolve=True)
+        except Exception as err:  # noqa: BLE001 - a broken interpolation: name the group
+            raise ConfigError(f"config metrics: cannot resolve ({err})") from None
     _cross_checks(groups)

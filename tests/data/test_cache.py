@@ -180,3 +180,98 @@ def test_json_round_trip_and_errors(tmp_path):
         cache.read_manifest(tmp_path)
     with pytest.raises(CacheError, match="missing"):
         cache.read_manifest(tmp_path / "nowhere")
+
+
+# --- issue 20: names that stay inside the cache, temp files owned by their writer, modes --------
+
+
+@pytest.mark.parametrize(
+    ("split", "clip_id", "what"),
+    [
+        ("train", "../../etc/passwd_0001", "clip id"),
+        ("train", "/abs/scene_0001", "clip id"),
+        ("train", "..", "clip id"),
+        ("train", "x\x00y_0001", "clip id"),
+        ("train", "a\\b_0001", "clip id"),
+        ("..", "scene_0001", "split name"),
+        ("val/../..", "scene_0001", "split name"),
+        ("train", "_0001", "scene name of clip id"),
+    ],
+)
+def test_clip_paths_stay_inside_the_cache(tmp_path, split, clip_id, what):
+    with pytest.raises(CacheError) as err:
+        cache.clip_path(tmp_path, split, clip_id)
+    name = split if what == "split name" else clip_id if what == "clip id" else ""
+    assert str(err.value).startswith(f"{what} {name!r} is not a plain file name")
+
+
+def test_a_manifest_naming_a_clip_outside_the_cache_is_refused(tmp_path):
+    from motionnet_pl.data.dataset import ClipDataset
+
+    outside = tmp_path / "outside_0001.npz"
+    cache.write_clip(outside, make_clip())  # a valid clip file a reader that escaped would read
+    root = tmp_path / "cache"
+    config = {"grid": {"x_range": [-1, 1], "y_range": [-1.25, 1.25]}, "num_frames": 2}
+    config.update(future_steps=F)
+    manifest = {"config": config, "fingerprint": cache.fingerprint(config)}
+    manifest["splits"] = {"train": {"clips": ["../../outside_0001"], "pairs": []}}
+    cache.write_manifest(root, manifest)
+    ds = ClipDataset(root, "train")
+    with pytest.raises(CacheError, match="clip id '../../outside_0001' is not a plain file name"):
+        ds[0]
+
+
+def test_temp_files_carry_their_writer_and_live_writers_keep_them(tmp_path):
+    import os
+    import subprocess
+
+    names = []
+    cache._atomic_write(tmp_path / "a.json", lambda f: names.extend(os.listdir(tmp_path)))
+    (name,) = names
+    assert name.startswith(f"{cache.TEMP_PREFIX}a.json.{os.getpid()}.")
+
+    live = subprocess.Popen(["sleep", "30"])
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    try:
+        for pid in (live.pid, dead.pid, os.getpid()):
+            (tmp_path / f"{cache.TEMP_PREFIX}x_0001.npz.{pid}.abc123").write_bytes(b"partial")
+        assert cache.remove_temp_files(tmp_path) == 1  # only the dead writer's
+        left = sorted(p.name for p in tmp_path.glob(cache.TEMP_PREFIX + "*"))
+        assert left == sorted(
+            f"{cache.TEMP_PREFIX}x_0001.npz.{pid}.abc123" for pid in (live.pid, os.getpid())
+        )
+    finally:
+        live.kill()
+        live.wait()
+
+
+@pytest.mark.parametrize(
+    ("umask", "file_mode", "dir_mode"), [(0o022, 0o644, 0o755), (0o002, 0o664, 0o775)]
+)
+def test_cache_files_and_folders_follow_the_umask(tmp_path, umask, file_mode, dir_mode):
+    import os
+    import stat
+
+    old = os.umask(umask)
+    try:
+        assert cache.current_umask() == umask
+        path = cache.clip_path(tmp_path / "c", "train", "s_0001")
+        cache.write_clip(path, make_clip())
+        cache.write_json(tmp_path / "c" / cache.MANIFEST_NAME, {"a": 1})
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == file_mode
+    assert stat.S_IMODE((tmp_path / "c" / cache.MANIFEST_NAME).stat().st_mode) == file_mode
+    for folder in (tmp_path / "c", path.parent.parent, path.parent):
+        assert stat.S_IMODE(folder.stat().st_mode) == dir_mode
+
+
+def test_write_json_leaves_an_identical_file_untouched(tmp_path):
+    path = tmp_path / "m.json"
+    cache.write_json(path, {"a": [1, 2]})
+    before = path.stat().st_ino  # an atomic rewrite replaces the file: another inode
+    cache.write_json(path, {"a": [1, 2]})
+    assert path.stat().st_ino == before
+    cache.write_json(path, {"a": [1, 3]})
+    assert cache.read_json(path) == {"a": [1, 3]}

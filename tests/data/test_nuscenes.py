@@ -12,6 +12,7 @@ from motionnet_pl.data.classes import OTHERS, PEDESTRIAN, VEHICLE, UnknownCatego
 from motionnet_pl.data.nuscenes import (
     NuScenesFormatError,
     NuScenesReader,
+    NuScenesValueError,
     PointCloudError,
     drop_close,
     read_pcd_bin,
@@ -370,3 +371,85 @@ def test_fixture_tables_are_all_json_lists(mini_nuscenes):
     assert len(list(folder.glob("*.json"))) == 13
     for path in folder.glob("*.json"):
         assert isinstance(json.loads(path.read_text()), list)
+
+
+# --- non-finite and degenerate values, paths outside the root (issue 20) -----------------------
+
+
+def _edit(mini: MiniNuScenes, table: str, token: str, field: str, value) -> None:
+    records = mini.load_table(table)
+    next(r for r in records if r["token"] == token)[field] = value
+    mini.save_table(table, records)
+
+
+@pytest.mark.parametrize(
+    ("table", "token", "field", "value", "expected"),
+    [
+        ("ego_pose", "ego-lidar-11", "translation", [float("nan"), 0.0, 0.0], "3 finite floats"),
+        ("ego_pose", "ego-lidar-11", "rotation", [0.0, 0.0, 0.0, 0.0], "a non-zero quaternion"),
+        ("calibrated_sensor", "cs-lidar", "rotation", [1.0, float("inf"), 0, 0], "4 finite"),
+    ],
+)
+def test_a_non_finite_or_zero_pose_is_named(mini_nuscenes, table, token, field, value, expected):
+    _edit(mini_nuscenes, table, token, field, value)
+    reader = NuScenesReader(mini_nuscenes.root)  # the rest of the dataset still opens
+    with pytest.raises(NuScenesValueError) as err:
+        reader.sensor_to_global(mini_nuscenes.lidar_token(9))  # sweep index 11
+    text = str(err.value)
+    assert text.startswith(f"table {table!r} record {token}: field {field!r} is ")
+    assert expected in text
+    # A pose of the wrong form is a format error, not a value error.
+    _edit(mini_nuscenes, table, token, field, [1.0, 2.0])
+    with pytest.raises(NuScenesFormatError, match=f"field {field!r} is \\[1.0, 2.0\\], expected"):
+        NuScenesReader(mini_nuscenes.root).sensor_to_global(mini_nuscenes.lidar_token(9))
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "expected"),
+    [
+        ("size", [2.0, 0.0, 1.5], "3 finite sizes > 0 (w, l, h, metres)"),
+        ("size", [2.0, -4.0, 1.5], "3 finite sizes > 0 (w, l, h, metres)"),
+        ("rotation", [0.0, 0.0, 0.0, 0.0], "a non-zero quaternion of 4 finite floats (w, x, y, z)"),
+        ("translation", [10.0, float("nan"), 0.5], "3 finite floats (metres)"),
+    ],
+)
+def test_a_degenerate_box_is_named_where_it_is_used(mini_nuscenes, field, value, expected):
+    # inst-car's K0 annotation: used by keyframe 0 (and interpolated into sweeps 1..9).
+    _edit(mini_nuscenes, "sample_annotation", "ann-inst-car-0", field, value)
+    reader = NuScenesReader(mini_nuscenes.root)
+    for k in (0, 5):
+        with pytest.raises(NuScenesValueError) as err:
+            reader.boxes_at(mini_nuscenes.lidar_token(k))
+        assert str(err.value) == (
+            f"table 'sample_annotation' record ann-inst-car-0: field {field!r} is "
+            f"{[float(v) for v in value]}, expected {expected}"
+        )
+    # Keyframe 2's boxes do not involve that annotation: still served.
+    assert set(reader.boxes_at(mini_nuscenes.lidar_token(20))) == {"inst-car", "inst-ped"}
+
+
+@pytest.mark.parametrize("name", ["/abs/outside.pcd.bin", "samples/../../outside.pcd.bin", ""])
+def test_a_file_name_outside_the_root_is_refused(mini_nuscenes, name):
+    outside = mini_nuscenes.root.parent / "outside.pcd.bin"
+    np.zeros((3, 5), "<f4").tofile(outside)  # readable: a reader that escaped would succeed
+    token = mini_nuscenes.lidar_token(4)
+    name = name.replace("/abs", str(mini_nuscenes.root.parent))
+    _edit(mini_nuscenes, "sample_data", token, "filename", name)
+    with pytest.raises(NuScenesFormatError) as err:
+        NuScenesReader(mini_nuscenes.root).load_points(token)
+    assert str(err.value).startswith(
+        f"table 'sample_data' record {token}: field 'filename' = {name!r} is not a relative "
+        f"path inside the dataset root {mini_nuscenes.root}"
+    )
+
+
+def test_unknown_category_error_names_the_config_key_and_flag(mini_nuscenes):
+    cats = mini_nuscenes.load_table("category")
+    for c in cats:
+        if c["name"] == "movable_object.barrier":
+            c["name"] = "movable_object.mystery"
+    mini_nuscenes.save_table("category", cats)
+    with pytest.raises(UnknownCategoryError) as err:
+        NuScenesReader(mini_nuscenes.root).instance_class("inst-barrier")
+    assert "data.strict_categories=false" in str(err.value)
+    assert "--no-strict-categories" in str(err.value)

@@ -257,3 +257,116 @@ def test_two_workers_give_the_same_cache(root, built, tmp_path):
     b = cache.read_clip(cache.clip_path(built[0], "val", "synth-0001_0050"))
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+# --- the hand-built mini dataset: bad values, hostile names, unknown categories (issue 20) ----
+# Settings under which the mini scene (23 sweeps, keyframes at sweep indices 2, 12, 22) has two
+# clips: 2 frames 1 sweep apart, 1 future step, no pairs -> current sweeps 2 and 12.
+MINI = dict(
+    grid=GRID,
+    num_frames=2,
+    frame_spacing=1,
+    future_steps=1,
+    history_train=2,
+    train_pairs=False,
+    progress=False,
+)
+
+
+def _mini(mini_nuscenes, out, **kw):
+    return preprocess(mini_nuscenes.root, out, splits={"train": ["scene-0001"]}, **{**MINI, **kw})
+
+
+def _edit(mini, table, token, field, value):
+    records = mini.load_table(table)
+    next(r for r in records if r["token"] == token)[field] = value
+    mini.save_table(table, records)
+
+
+def test_mini_dataset_gives_two_clips(mini_nuscenes, tmp_path):
+    manifest = _mini(mini_nuscenes, tmp_path)
+    assert manifest["splits"]["train"]["clips"] == ["scene-0001_0002", "scene-0001_0012"]
+    assert manifest["skipped"] == [] and manifest["skipped_kinds"] == {}
+
+
+@pytest.mark.parametrize(
+    ("table", "token", "field", "value"),
+    [
+        # The past frame of clip 0012 is sweep 11.
+        ("ego_pose", "ego-lidar-11", "translation", [float("nan"), 0.0, 0.0]),
+        ("ego_pose", "ego-lidar-12", "rotation", [0.0, 0.0, 0.0, 0.0]),
+        # Clip 0012's future sweep 13 belongs to keyframe 2: its boxes come from sample-2.
+        ("sample_annotation", "ann-inst-car-2", "size", [2.2, 0.0, 1.6]),
+        ("sample_annotation", "ann-inst-ped-2", "rotation", [0.0, 0.0, 0.0, 0.0]),
+    ],
+)
+def test_a_bad_value_drops_its_clip_naming_table_token_and_field(
+    mini_nuscenes, tmp_path, table, token, field, value
+):
+    _edit(mini_nuscenes, table, token, field, value)
+    manifest = _mini(mini_nuscenes, tmp_path)
+    assert manifest["splits"]["train"]["clips"] == ["scene-0001_0002"]
+    (skip,) = manifest["skipped"]
+    assert skip["item"] == "scene-0001_0012"
+    assert skip["reason"].startswith(
+        f"NuScenesValueError: table {table!r} record {token}: field {field!r} is "
+    )
+    assert manifest["skipped_kinds"] == {"non-finite or degenerate value": 1}
+    assert manifest["counts"]["skipped"] == 1
+
+
+def test_cli_summary_counts_skipped_kinds(mini_nuscenes, tmp_path, capsys):
+    _edit(mini_nuscenes, "ego_pose", "ego-lidar-11", "translation", [float("nan"), 0.0, 0.0])
+    _mini(mini_nuscenes, tmp_path)
+    assert cli_main(["info", "--cache", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "skipped: 1 (1 non-finite or degenerate value)" in out
+    assert "scene-0001_0012: NuScenesValueError: table 'ego_pose' record ego-lidar-11" in out
+
+
+@pytest.mark.parametrize("name", ["../evil", "/tmp/evil-scene", "a/b"])
+def test_a_hostile_scene_name_is_refused_by_name(mini_nuscenes, tmp_path, name):
+    name = name.replace("/tmp", str(tmp_path))
+    _edit(mini_nuscenes, "scene", "scene-tok", "name", name)
+    out = tmp_path / "cache"
+    with pytest.raises(CacheError) as err:
+        preprocess(mini_nuscenes.root, out, splits={"train": [name]}, **MINI)
+    assert f"scene name in split 'train' {name!r} is not a plain file name" in str(err.value)
+    written = sorted(p for p in tmp_path.rglob("*.npz"))
+    assert written == []  # nothing written, inside the cache or out of it
+
+
+@pytest.mark.parametrize("split", ["..", "../../x", "/abs", ""])
+def test_a_hostile_split_name_is_refused(mini_nuscenes, tmp_path, split):
+    with pytest.raises(CacheError, match=f"split name {split!r} is not a plain file name"):
+        preprocess(mini_nuscenes.root, tmp_path / "c", splits={split: ["scene-0001"]}, **MINI)
+    assert not (tmp_path / "c").exists()
+
+
+def test_unknown_category_dropping_every_clip_is_an_error_with_a_switch(
+    mini_nuscenes, tmp_path, monkeypatch
+):
+    cats = mini_nuscenes.load_table("category")
+    for c in cats:
+        if c["name"] == "vehicle.car":  # the car is in every keyframe: every clip drops
+            c["name"] = "vehicle.hovercraft"
+    mini_nuscenes.save_table("category", cats)
+    with pytest.raises(CacheError) as err:
+        _mini(mini_nuscenes, tmp_path / "strict")
+    text = str(err.value)
+    assert "2 unknown category (e.g. scene-0001_0002: NuScenesCategoryError: instance " in text
+    assert "'vehicle.hovercraft'" in text and "--no-strict-categories" in text
+
+    lenient = _mini(mini_nuscenes, tmp_path / "lenient", strict_categories=False)
+    assert lenient["splits"]["train"]["clips"] == ["scene-0001_0002", "scene-0001_0012"]
+    assert lenient["config"]["unknown_categories"] == "others"
+
+    # The CLI flag reaches preprocess (the CLI's 30-sweep history is longer than the mini scene).
+    import motionnet_pl.data.preprocess as pre
+
+    seen = {}
+    monkeypatch.setattr(pre, "preprocess", lambda *a, **kw: seen.update(kw) or lenient)
+    args = ["preprocess", "--root", str(mini_nuscenes.root), "--out", str(tmp_path / "cli")]
+    assert cli_main([*args, "--no-strict-categories"]) == 0
+    assert seen["strict_categories"] is False
+    assert cli_main(args) == 0 and seen["strict_categories"] is True

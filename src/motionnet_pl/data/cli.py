@@ -59,6 +59,12 @@ def _parser() -> argparse.ArgumentParser:
         "--voxel", type=float, nargs=3, default=(0.25, 0.25, 0.4), metavar=("X", "Y", "Z")
     )
     c.add_argument("--on-error", choices=("skip", "raise"), default="skip")
+    c.add_argument(
+        "--no-strict-categories",
+        action="store_true",
+        help="map category names outside the official nuScenes list to 'others' (default: "
+        "drop the clips that show them)",
+    )
     c.add_argument("--no-progress", action="store_true")
 
     i = sub.add_parser("info", help="print the counts and skipped items of a cache")
@@ -95,6 +101,7 @@ def _preprocess(args) -> None:
         representation=args.representation,
         input_voxel_scale=tuple(args.input_voxel_scale),
         max_points=args.max_points,
+        strict_categories=not args.no_strict_categories,
         workers=args.workers,
         progress=not args.no_progress,
         on_error=args.on_error,
@@ -107,7 +114,8 @@ def _print_counts(manifest: dict) -> None:
     for split, c in manifest["counts"].items():
         if isinstance(c, dict):
             print(f"{split}: {c['scenes']} scenes, {c['clips']} clips, {c['pairs']} pairs")
-    print(f"skipped: {len(manifest['skipped'])}")
+    kinds = ", ".join(f"{n} {k}" for k, n in manifest.get("skipped_kinds", {}).items())
+    print(f"skipped: {len(manifest['skipped'])}" + (f" ({kinds})" if kinds else ""))
 
 
 def _info(args) -> None:

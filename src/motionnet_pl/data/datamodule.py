@@ -13,6 +13,7 @@ from motionnet_pl.data.dataset import ClipDataset, collate
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.preprocess import ClipSettings, load_cache, preprocess
 from motionnet_pl.fault import ResumableDataLoader
+from motionnet_pl.utils.locks import file_lock
 
 
 def _has_dataset(root: Path) -> bool:
@@ -45,6 +46,7 @@ class MotionNetDataModule(L.LightningDataModule):
     ``preprocess.ClipSettings``. ``cache_variant="auto"`` appends ``_<variant>`` to
     ``cache_dir`` for non-default such settings (``cache_variant_name``), so that each gets its
     own cache and the default keeps its folder; any other string is appended as given, "" none.
+    ``strict_categories`` False maps unknown category names to "others" (see ``preprocess``).
     """
 
     def __init__(
@@ -74,6 +76,7 @@ class MotionNetDataModule(L.LightningDataModule):
         input_voxel_scale: tuple[float, float, float] | list[float] = (1.0, 1.0, 1.0),
         max_points: int = 0,
         cache_variant: str | None = "auto",
+        strict_categories: bool = True,
     ) -> None:
         super().__init__()
         if isinstance(grid, Grid):
@@ -97,6 +100,7 @@ class MotionNetDataModule(L.LightningDataModule):
             representation=representation,
             input_voxel_scale=tuple(float(v) for v in input_voxel_scale),
             max_points=int(max_points),
+            strict_categories=bool(strict_categories),
         )
         self.ego_compensation = self.clip_settings.ego_compensation
         self.sync = self.clip_settings.sync
@@ -142,10 +146,14 @@ class MotionNetDataModule(L.LightningDataModule):
         if self.root is None:
             return
         root = Path(self.root)
-        if self.synthetic is not None and not _has_dataset(root):
-            from motionnet_pl.data.synth import generate_dataset
+        if self.synthetic is not None:
+            # One generator at a time: a second job waits, then finds the world complete.
+            lock = root.with_name(f".{root.name}.lock")
+            with file_lock(lock, f"the synthetic world {root}", optional=True):
+                if not _has_dataset(root):
+                    from motionnet_pl.data.synth import generate_dataset
 
-            generate_dataset(root, **{"progress": self.progress, **self.synthetic})
+                    generate_dataset(root, **{"progress": self.progress, **self.synthetic})
         preprocess(
             root,
             self.cache_dir,
@@ -158,6 +166,7 @@ class MotionNetDataModule(L.LightningDataModule):
             representation=self.representation,
             input_voxel_scale=self.clip_settings.input_voxel_scale,
             max_points=self.clip_settings.max_points,
+            strict_categories=self.clip_settings.strict_categories,
             workers=self.workers,
             splits=self.splits,
             progress=self.progress,
