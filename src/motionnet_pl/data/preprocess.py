@@ -547,7 +547,8 @@ def preprocess(
         },
         history={s: history_train if s == "train" else history_eval for s in split_scenes},
     )
-    out.mkdir(parents=True, exist_ok=True)
+    if not out.is_dir():  # (a finished cache may sit on a read-only mount: no mkdir there)
+        out.mkdir(parents=True, exist_ok=True)
     with file_lock(out / LOCK_NAME, f"the cache at {out}", optional=True):
         return _build(job, reader, config, split_scenes, workers, progress)
 

@@ -41,14 +41,21 @@ def file_lock(path: str | Path, what: str, *, optional: bool = False) -> Iterato
     writable yields False instead of raising (the caller then works without the lock).
     """
     path = Path(path)
+    writable = True
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        if not path.parent.is_dir():
+            path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     except OSError as err:
-        if optional and err.errno in _UNWRITABLE:
+        if err.errno not in _UNWRITABLE:
+            raise
+        try:  # a read-only mount: a lock file already there still locks (flock needs no write)
+            fd, writable = os.open(path, os.O_RDONLY), False
+        except OSError:
+            if not optional:
+                raise err from None
             yield False
             return
-        raise
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -57,8 +64,9 @@ def file_lock(path: str | Path, what: str, *, optional: bool = False) -> Iterato
             by = f" by process {holder}" if holder else " by another process"
             print(f"waiting for {what}: {path} is locked{by}", file=sys.stderr, flush=True)
             fcntl.flock(fd, fcntl.LOCK_EX)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        if writable:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         try:
             yield True
         finally:

@@ -1,0 +1,217 @@
+"""Concurrent first use: the synthetic world, the cache and the MLflow store are each built by
+one process while the others wait (and say so), then find them complete."""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import subprocess
+import threading
+import time
+
+import pytest
+
+from motionnet_pl.data.preprocess import LOCK_NAME
+from motionnet_pl.utils.locks import create_sqlite_store, file_lock, sqlite_store_lock_path
+from tests.fault.conftest import BIN, fast_overrides, run_app
+
+ARGS = ["--frames", "2", "--grid-crop", "4", "--no-progress", "--workers", "1"]
+# 2 scenes of 71 sweeps: synth-0000 train (2 pairs), synth-0001 val (2 clips).
+SYNTHETIC = {"num_scenes": 2, "duration_s": 3.5, "seed": 0, "splits": (0.5, 0.5, 0.0)}
+
+
+def _held(path) -> bool:
+    """Whether some process holds the flock of ``path``."""
+    if not path.exists():
+        return False
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+    return False
+
+
+class Holder(threading.Thread):
+    """Holds ``file_lock(path)`` from start until ``release`` is set (and runs ``work``)."""
+
+    def __init__(self, path, work=None) -> None:
+        super().__init__(daemon=True)
+        self.path, self.work = path, work
+        self.locked, self.release = threading.Event(), threading.Event()
+
+    def run(self) -> None:
+        with file_lock(self.path, "the test"):
+            self.locked.set()
+            if self.work is not None:
+                self.work()
+            self.release.wait(60)
+
+
+def test_a_waiter_says_it_waits_and_gets_the_lock_once_free(tmp_path, capsys):
+    lock = tmp_path / "x.lock"
+    holder = Holder(lock)
+    holder.start()
+    assert holder.locked.wait(10)
+    threading.Timer(0.3, holder.release.set).start()
+    start = time.monotonic()
+    with file_lock(lock, "the thing") as locked:
+        waited = time.monotonic() - start
+        assert locked is True
+        assert lock.read_text().strip() == str(os.getpid())
+    holder.join(10)
+    assert waited >= 0.25
+    err = capsys.readouterr().err
+    assert err == f"waiting for the thing: {lock} is locked by process {os.getpid()}\n"
+    with file_lock(lock, "the thing"):  # free now: no message
+        pass
+    assert capsys.readouterr().err == ""
+
+
+def test_an_unwritable_folder_gives_no_lock_only_when_optional(tmp_path, monkeypatch):
+    import errno
+
+    real = os.open
+
+    def refuse(path, flags, *a):
+        raise OSError(errno.EROFS, "Read-only file system", str(path))
+
+    monkeypatch.setattr(os, "open", refuse)
+    with file_lock(tmp_path / "y.lock", "it", optional=True) as locked:
+        assert locked is False
+    with pytest.raises(OSError, match="Read-only"), file_lock(tmp_path / "y.lock", "it"):
+        pass
+    monkeypatch.setattr(os, "open", real)
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    from motionnet_pl.data.synth import generate_dataset
+
+    root = tmp_path_factory.mktemp("first_use_world")
+    generate_dataset(root, **SYNTHETIC, progress=False)
+    return root
+
+
+def _preprocess_cmd(world, out):
+    return [str(BIN / "motionnet-data"), "preprocess", "--root", str(world), "--out", str(out)]
+
+
+def test_two_preprocess_runs_on_one_cache_both_complete_it(world, tmp_path):
+    reference = tmp_path / "reference"
+    assert subprocess.run(_preprocess_cmd(world, reference) + ARGS, timeout=300).returncode == 0
+    out = tmp_path / "cache"
+    first = subprocess.Popen(_preprocess_cmd(world, out) + ARGS, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not _held(out / LOCK_NAME) and first.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert first.poll() is None, "the first run ended before the second could start"
+    second = subprocess.run(
+        _preprocess_cmd(world, out) + ARGS, capture_output=True, text=True, timeout=300
+    )
+    first_err = first.communicate(timeout=300)[1]
+    assert first.returncode == 0, first_err
+    assert second.returncode == 0, second.stderr
+    assert f"waiting for the cache at {out}: {out / LOCK_NAME} is locked by process" in (
+        second.stderr
+    )
+    assert "skipped: 0" in second.stdout
+    manifest = json.loads((out / "manifest.json").read_text())
+    want = json.loads((reference / "manifest.json").read_text())
+    assert manifest["splits"] == want["splits"] and manifest["skipped"] == []
+
+
+def test_the_synthetic_world_is_generated_once_while_others_wait(
+    world, tmp_path, monkeypatch, capsys
+):
+    import shutil
+
+    import motionnet_pl.data.synth as synth
+    from motionnet_pl.data.datamodule import MotionNetDataModule
+
+    root = tmp_path / "world"
+    calls = []
+    monkeypatch.setattr(synth, "generate_dataset", lambda *a, **k: calls.append(a))
+    # Another job holds the world's lock while it writes the world (a copy of the same one).
+    holder = Holder(root.with_name(f".{root.name}.lock"), lambda: shutil.copytree(world, root))
+    holder.start()
+    assert holder.locked.wait(10)
+    threading.Timer(0.5, holder.release.set).start()
+    dm = MotionNetDataModule(
+        cache_dir=str(tmp_path / "cache"),
+        root=str(root),
+        synthetic=SYNTHETIC,
+        grid={"x_range": [-4, 4], "y_range": [-4, 4]},
+        progress=False,
+    )
+    dm.prepare_data()
+    holder.join(60)
+    assert calls == []  # found complete after the wait: not generated a second time
+    assert f"waiting for the synthetic world {root}" in capsys.readouterr().err
+    dm.setup("fit")
+    assert len(dm.datasets["train"]) == 2
+
+
+def test_the_mlflow_store_is_created_once_while_others_wait(tmp_path, capsys, monkeypatch):
+    from mlflow.tracking import MlflowClient
+
+    from motionnet_pl.utils import locks
+    from motionnet_pl.utils.tracking import check_tracking_uri
+
+    db = tmp_path / "runs" / "mlflow.db"
+    holder = Holder(sqlite_store_lock_path(db))
+    holder.start()
+    assert holder.locked.wait(10)
+    done = threading.Event()
+    waiter = threading.Thread(target=lambda: (create_sqlite_store(db), done.set()), daemon=True)
+    waiter.start()
+    time.sleep(0.5)
+    assert not done.is_set() and not db.exists()  # waits: creates nothing under another's lock
+    holder.release.set()
+    assert done.wait(60)
+    assert "waiting for the MLflow store" in capsys.readouterr().err
+    client = MlflowClient(tracking_uri=f"sqlite:///{db}")
+    assert [e.name for e in client.search_experiments()] == ["Default"]
+    # The tracking check of the apps creates the store through this function.
+    calls = []
+    monkeypatch.setattr(locks, "create_sqlite_store", calls.append)
+    check_tracking_uri(f"sqlite:///{tmp_path}/other/mlflow.db")
+    assert calls == [tmp_path / "other" / "mlflow.db"]
+
+
+@pytest.mark.slow  # 4 training processes at once on a fresh home: some minutes on 2 cores
+def test_a_four_job_multirun_on_a_fresh_home_succeeds(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    data_dir = tmp_path / "data_cache"
+    proc = run_app(
+        "motionnet-train",
+        tmp_path,
+        "-m",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=4",
+        *fast_overrides(data_dir),
+        "logger.experiment_name=first-use",
+        "trainer.limit_train_batches=1",
+        "seed=1,2,3,4",
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/runs/mlflow.db")
+    exp = client.get_experiment_by_name("first-use")
+    runs = client.search_runs([exp.experiment_id])
+    parents = {r.data.tags.get("mlflow.parentRunId") for r in runs}
+    jobs = [r for r in runs if r.info.run_id not in parents]
+    assert len(jobs) == 4 and all(r.info.status == "FINISHED" for r in jobs)
+    (world,) = [
+        p
+        for p in (data_dir / "synthetic").glob("world_*")
+        if p.suffix != ".lock" and not p.name.endswith("_cache")
+    ]
+    (cache_dir,) = (data_dir / "synthetic").glob("world_*_cache/*")
+    manifest = json.loads((cache_dir / "manifest.json").read_text())
+    assert manifest["skipped"] == [] and manifest["counts"]["train"]["clips"] > 0
+    assert (world / "splits.json").is_file()
