@@ -1,5 +1,6 @@
-"""Concurrent first use: the synthetic world, the cache and the MLflow store are each built by
-one process while the others wait (and say so), then find them complete."""
+"""Concurrent first use: the synthetic world and the cache are each built by one process while
+the others wait (and say so), then find them complete; a 4-job multirun on a fresh home (which
+also creates the MLflow store, under ``fault.prepare_tracking_store``'s lock) succeeds."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import time
 import pytest
 
 from motionnet_pl.data.preprocess import LOCK_NAME
-from motionnet_pl.utils.locks import create_sqlite_store, file_lock, sqlite_store_lock_path
+from motionnet_pl.utils.locks import file_lock
 from tests.fault.conftest import BIN, fast_overrides, run_app
 
 ARGS = ["--frames", "2", "--grid-crop", "4", "--no-progress", "--workers", "1"]
@@ -153,33 +154,6 @@ def test_the_synthetic_world_is_generated_once_while_others_wait(
     assert f"waiting for the synthetic world {root}" in capsys.readouterr().err
     dm.setup("fit")
     assert len(dm.datasets["train"]) == 2
-
-
-def test_the_mlflow_store_is_created_once_while_others_wait(tmp_path, capsys, monkeypatch):
-    from mlflow.tracking import MlflowClient
-
-    from motionnet_pl.utils import locks
-    from motionnet_pl.utils.tracking import check_tracking_uri
-
-    db = tmp_path / "runs" / "mlflow.db"
-    holder = Holder(sqlite_store_lock_path(db))
-    holder.start()
-    assert holder.locked.wait(10)
-    done = threading.Event()
-    waiter = threading.Thread(target=lambda: (create_sqlite_store(db), done.set()), daemon=True)
-    waiter.start()
-    time.sleep(0.5)
-    assert not done.is_set() and not db.exists()  # waits: creates nothing under another's lock
-    holder.release.set()
-    assert done.wait(60)
-    assert "waiting for the MLflow store" in capsys.readouterr().err
-    client = MlflowClient(tracking_uri=f"sqlite:///{db}")
-    assert [e.name for e in client.search_experiments()] == ["Default"]
-    # The tracking check of the apps creates the store through this function.
-    calls = []
-    monkeypatch.setattr(locks, "create_sqlite_store", calls.append)
-    check_tracking_uri(f"sqlite:///{tmp_path}/other/mlflow.db")
-    assert calls == [tmp_path / "other" / "mlflow.db"]
 
 
 @pytest.mark.slow  # 4 training processes at once on a fresh home: some minutes on 2 cores

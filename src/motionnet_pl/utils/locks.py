@@ -1,10 +1,10 @@
 """Advisory file locks for first use shared by concurrent jobs (Linux ``fcntl.flock``).
 
-Generating the synthetic world, building a cache and creating the MLflow store each run under
-one lock file, so that a second job (a joblib multirun, two shells) waits for the first to
-finish instead of reading half-written files. ``flock`` locks belong to the open file: a
-process that dies releases its lock, so a killed job never leaves a stale lock behind. The
-lock files themselves stay (removing them would race with a process that just opened one).
+Generating the synthetic world and building a cache each run under one lock file, so that a
+second job (a joblib multirun, two shells) waits for the first to finish instead of reading
+half-written files. ``flock`` locks belong to the open file: a process that dies releases its
+lock, so a killed job never leaves a stale lock behind. The lock files themselves stay
+(removing them would race with a process that just opened one).
 """
 
 from __future__ import annotations
@@ -73,25 +73,3 @@ def file_lock(path: str | Path, what: str, *, optional: bool = False) -> Iterato
             fcntl.flock(fd, fcntl.LOCK_UN)
     finally:
         os.close(fd)
-
-
-def sqlite_store_lock_path(db_path: str | Path) -> Path:
-    """The lock file guarding the creation of the SQLite MLflow store at ``db_path``."""
-    db_path = Path(db_path)
-    return db_path.with_name(db_path.name + ".lock")
-
-
-def create_sqlite_store(db_path: str | Path) -> None:
-    """Create (or upgrade) the SQLite MLflow store at ``db_path`` under a lock.
-
-    MLflow creates its tables on the first connection; two jobs doing that at once collide on
-    the schema migration. Here the first job creates them while later ones wait, then find the
-    store there and leave it as it is (an existing store, sound or not, is MLflow's to open).
-    """
-    db_path = Path(db_path)
-    with file_lock(sqlite_store_lock_path(db_path), "the MLflow store"):
-        if db_path.is_file() and db_path.stat().st_size > 0:
-            return
-        from mlflow.tracking import MlflowClient
-
-        MlflowClient(tracking_uri=f"sqlite:///{db_path}").search_experiments(max_results=1)

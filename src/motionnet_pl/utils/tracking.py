@@ -27,9 +27,6 @@ def check_tracking_uri(uri: str, timeout: float = 5.0) -> None:
     if uri.startswith("sqlite:///"):
         path = Path(uri[len("sqlite:///") :])
         path.parent.mkdir(parents=True, exist_ok=True)
-        from motionnet_pl.utils.locks import create_sqlite_store  # concurrent first use
-
-        create_sqlite_store(path)
         return
     if uri.startswith(("http://", "https://")):
         try:
