@@ -380,6 +380,17 @@ def _bytes(n: float) -> str:
     return f"{n:.1f} TB"
 
 
+def memory_refusal(need: int, what: str, advice: str) -> str | None:
+    """``<what>: about <need> of memory, more than this machine's <memory>; <advice>`` when
+    ``need`` (bytes) exceeds ``machine_memory_bytes()``, else None."""
+    have = machine_memory_bytes()
+    if have is None or need <= have:
+        return None
+    return (
+        f"{what}: about {_bytes(need)} of memory, more than this machine's {_bytes(have)}; {advice}"
+    )
+
+
 def _check_memory(data: Mapping[str, Any], cells: dict[str, int]) -> None:
     """Refuse a grid whose estimated need (``estimate_memory_bytes``) exceeds the machine's."""
     if not all(k in cells for k in ("x_range", "y_range", "z_range")):
@@ -388,18 +399,15 @@ def _check_memory(data: Mapping[str, Any], cells: dict[str, int]) -> None:
     frames, steps = int(data.get("num_frames", 5)), int(data.get("future_steps", 20))
     batch = int(data.get("batch_size", 8)) * (2 if data.get("pairs") else 1)
     clips = max(batch, int(data.get("eval_batch_size", 1)))
-    need = estimate_memory_bytes(h * w, z, frames, steps, clips)
-    have = machine_memory_bytes()
-    if have is not None and need > have:
-        _fail(
-            "data.grid.voxel_size",
-            data.get("grid", {}).get("voxel_size"),
-            f"a grid that fits in memory: {h} x {w} x {z} cells, {frames} frames and "
-            f"{clips} clips per batch need about {_bytes(need)} (estimate: input, targets and "
-            f"the network's full-resolution features), more than this machine's "
-            f"{_bytes(have)}; use a coarser data.grid.voxel_size, a smaller crop or a smaller "
-            "data.batch_size",
-        )
+    refusal = memory_refusal(
+        estimate_memory_bytes(h * w, z, frames, steps, clips),
+        f"{h} x {w} x {z} cells, {frames} frames and {clips} clips per batch (estimate: input, "
+        "targets and the network's full-resolution features)",
+        "use a coarser data.grid.voxel_size, a smaller crop or a smaller data.batch_size",
+    )
+    if refusal:
+        voxel = data.get("grid", {}).get("voxel_size")
+        _fail("data.grid.voxel_size", voxel, f"a grid that fits in memory: {refusal}")
 
 
 def _check_border(metrics: Mapping[str, Any], cells: dict[str, int]) -> None:

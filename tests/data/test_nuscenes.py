@@ -239,8 +239,11 @@ def test_unknown_category(mini_nuscenes):
         if c["name"] == "movable_object.barrier":
             c["name"] = "movable_object.mystery"
     mini_nuscenes.save_table("category", cats)
-    with pytest.raises(UnknownCategoryError, match=r"inst-barrier.*movable_object\.mystery"):
+    with pytest.raises(UnknownCategoryError, match=r"inst-barrier.*movable_object\.mystery") as err:
         NuScenesReader(mini_nuscenes.root).instance_class("inst-barrier")
+    # The message names the switch as a config key and a CLI flag.
+    assert "data.strict_categories=false" in str(err.value)
+    assert "--no-strict-categories" in str(err.value)
     lenient = NuScenesReader(mini_nuscenes.root, strict_categories=False)
     assert lenient.instance_class("inst-barrier") == OTHERS
 
@@ -441,15 +444,3 @@ def test_a_file_name_outside_the_root_is_refused(mini_nuscenes, name):
         f"table 'sample_data' record {token}: field 'filename' = {name!r} is not a relative "
         f"path inside the dataset root {mini_nuscenes.root}"
     )
-
-
-def test_unknown_category_error_names_the_config_key_and_flag(mini_nuscenes):
-    cats = mini_nuscenes.load_table("category")
-    for c in cats:
-        if c["name"] == "movable_object.barrier":
-            c["name"] = "movable_object.mystery"
-    mini_nuscenes.save_table("category", cats)
-    with pytest.raises(UnknownCategoryError) as err:
-        NuScenesReader(mini_nuscenes.root).instance_class("inst-barrier")
-    assert "data.strict_categories=false" in str(err.value)
-    assert "--no-strict-categories" in str(err.value)

@@ -370,3 +370,23 @@ def test_unknown_category_dropping_every_clip_is_an_error_with_a_switch(
     assert cli_main([*args, "--no-strict-categories"]) == 0
     assert seen["strict_categories"] is False
     assert cli_main(args) == 0 and seen["strict_categories"] is True
+
+
+def test_an_input_grid_too_large_for_the_machine_is_refused_before_any_write(
+    root, tmp_path, capsys, monkeypatch
+):
+    import motionnet_pl.schema as schema
+
+    # --grid-crop 16: 128 x 128 x 13 cells, 5 frames: 2 * 5 * 13 * 16384 = 2,129,920 bytes.
+    monkeypatch.setattr(schema, "machine_memory_bytes", lambda: 2_000_000)
+    out = tmp_path / "c"
+    args = ["preprocess", "--root", str(root), "--out", str(out), "--grid-crop", "16"]
+    assert cli_main([*args, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        "motionnet-data preprocess: error: preprocess: a 128 x 128 x 13 input grid with 5 "
+        "frames (the dense occupancy of one clip): about 2.1 MB of memory, more than this "
+        "machine's 2.0 MB; use a coarser --voxel (data.grid.voxel_size) or a smaller "
+        "--grid-crop\n"
+    )
+    assert not out.exists()

@@ -69,7 +69,13 @@ def read_only(monkeypatch, folder: Path) -> list[str]:
 def finished(tmp_path):
     """A synthetic world and its finished cache under ``tmp_path/data``."""
     data = tmp_path / "data"
-    dm = MotionNetDataModule(
+    _datamodule(data).prepare_data()
+    return data
+
+
+def _datamodule(data: Path) -> MotionNetDataModule:
+    """The default flow's datamodule: synthetic world and cache under ``data``."""
+    return MotionNetDataModule(
         cache_dir=str(data / "cache"),
         root=str(data / "world"),
         synthetic=SYNTHETIC,
@@ -77,21 +83,12 @@ def finished(tmp_path):
         batch_size=1,
         progress=False,
     )
-    dm.prepare_data()
-    return data
 
 
 def test_a_finished_cache_opens_on_a_read_only_mount(finished, monkeypatch):
     refused = read_only(monkeypatch, finished)
     before = {p: p.stat().st_mtime_ns for p in finished.rglob("*")}
-    dm = MotionNetDataModule(
-        cache_dir=str(finished / "cache"),
-        root=str(finished / "world"),
-        synthetic=SYNTHETIC,
-        grid=GRID,
-        batch_size=1,
-        progress=False,
-    )
+    dm = _datamodule(finished)
     dm.prepare_data()  # the default flow: world check, cache check, manifest
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
@@ -110,13 +107,6 @@ def test_the_simulated_mount_refuses_writes(finished, monkeypatch):
     victim = next((finished / "cache").rglob("*.npz"))
     victim.write_bytes(victim.read_bytes()[:50])  # damaged: preprocessing must rebuild it
     refused = read_only(monkeypatch, finished)
-    dm = MotionNetDataModule(
-        cache_dir=str(finished / "cache"),
-        root=str(finished / "world"),
-        synthetic=SYNTHETIC,
-        grid=GRID,
-        progress=False,
-    )
     with pytest.raises(CacheWriteError, match="read-only file system"):
-        dm.prepare_data()
+        _datamodule(finished).prepare_data()
     assert refused and not cache.is_valid_clip(victim)

@@ -4,7 +4,6 @@ also creates the MLflow store, under ``fault.prepare_tracking_store``'s lock) su
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import subprocess
@@ -13,6 +12,7 @@ import time
 
 import pytest
 
+from motionnet_pl.data import cache
 from motionnet_pl.data.preprocess import LOCK_NAME
 from motionnet_pl.utils.locks import file_lock
 from tests.fault.conftest import BIN, fast_overrides, run_app
@@ -20,20 +20,6 @@ from tests.fault.conftest import BIN, fast_overrides, run_app
 ARGS = ["--frames", "2", "--grid-crop", "4", "--no-progress", "--workers", "1"]
 # 2 scenes of 71 sweeps: synth-0000 train (2 pairs), synth-0001 val (2 clips).
 SYNTHETIC = {"num_scenes": 2, "duration_s": 3.5, "seed": 0, "splits": (0.5, 0.5, 0.0)}
-
-
-def _held(path) -> bool:
-    """Whether some process holds the flock of ``path``."""
-    if not path.exists():
-        return False
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        return True
-    finally:
-        os.close(fd)
-    return False
 
 
 class Holder(threading.Thread):
@@ -101,28 +87,39 @@ def _preprocess_cmd(world, out):
     return [str(BIN / "motionnet-data"), "preprocess", "--root", str(world), "--out", str(out)]
 
 
-def test_two_preprocess_runs_on_one_cache_both_complete_it(world, tmp_path):
+def test_a_second_preprocess_waits_for_the_first_and_keeps_its_temp_files(world, tmp_path):
     reference = tmp_path / "reference"
     assert subprocess.run(_preprocess_cmd(world, reference) + ARGS, timeout=300).returncode == 0
     out = tmp_path / "cache"
-    first = subprocess.Popen(_preprocess_cmd(world, out) + ARGS, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not _held(out / LOCK_NAME) and first.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.005)
-    assert first.poll() is None, "the first run ended before the second could start"
-    second = subprocess.run(
-        _preprocess_cmd(world, out) + ARGS, capture_output=True, text=True, timeout=300
+    # The first writer (this process) holds the cache's lock, one clip file in flight.
+    in_flight = out / "train" / "synth-0000" / f"{cache.TEMP_PREFIX}x.npz.{os.getpid()}.abc"
+    in_flight.parent.mkdir(parents=True)
+    in_flight.write_bytes(b"half")
+    holder = Holder(out / LOCK_NAME)
+    holder.start()
+    assert holder.locked.wait(10)
+    second = subprocess.Popen(
+        _preprocess_cmd(world, out) + ARGS,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
-    first_err = first.communicate(timeout=300)[1]
-    assert first.returncode == 0, first_err
-    assert second.returncode == 0, second.stderr
-    assert f"waiting for the cache at {out}: {out / LOCK_NAME} is locked by process" in (
-        second.stderr
-    )
-    assert "skipped: 0" in second.stdout
+    try:
+        line = second.stderr.readline()  # blocks until the second says it waits
+        assert line == (
+            f"waiting for the cache at {out}: {out / LOCK_NAME} is locked by process "
+            f"{os.getpid()}\n"
+        )
+        assert second.poll() is None and not (out / "manifest.json").exists()
+    finally:
+        holder.release.set()
+    stdout, stderr = second.communicate(timeout=300)
+    assert second.returncode == 0, stderr
+    assert "skipped: 0" in stdout
     manifest = json.loads((out / "manifest.json").read_text())
     want = json.loads((reference / "manifest.json").read_text())
     assert manifest["splits"] == want["splits"] and manifest["skipped"] == []
+    assert in_flight.read_bytes() == b"half"  # a live writer's temp file is its own
 
 
 def test_the_synthetic_world_is_generated_once_while_others_wait(

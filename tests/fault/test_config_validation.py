@@ -93,15 +93,16 @@ def test_a_grid_that_does_not_fit_the_machine_is_refused_with_the_estimate(monke
         validate_config(compose_train("experiment=smoke"))
     assert str(err.value) == (
         "config data.grid.voxel_size=[0.25,0.25,0.4]: expected a grid that fits in memory: "
-        "64 x 64 x 13 cells, 5 frames and 1 clips per batch need about 19.5 MB (estimate: "
-        "input, targets and the network's full-resolution features), more than this "
+        "64 x 64 x 13 cells, 5 frames and 1 clips per batch (estimate: input, targets and "
+        "the network's full-resolution features): about 19.5 MB of memory, more than this "
         "machine's 16.0 MB; use a coarser data.grid.voxel_size, a smaller crop or a smaller "
         "data.batch_size"
     )
     # Pairs double the clips of a training batch.
     monkeypatch.setattr(schema, "machine_memory_bytes", lambda: 30_000_000)
     validate_config(compose_train("experiment=smoke"))
-    with pytest.raises(ConfigError, match="2 clips per batch need about 39.0 MB"):
+    pairs = r"2 clips per batch \(estimate: .*\): about 39.0 MB of memory"
+    with pytest.raises(ConfigError, match=pairs):
         validate_config(compose_train("experiment=smoke", "data.pairs=true"))
 
 

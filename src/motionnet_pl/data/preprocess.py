@@ -44,6 +44,7 @@ from motionnet_pl.data.representation import (
 )
 from motionnet_pl.data.sync import ICPSettings, resolve_sync, synchronised_frames
 from motionnet_pl.data.targets import compute_sparse_targets
+from motionnet_pl.schema import ConfigError, memory_refusal
 from motionnet_pl.utils.locks import file_lock
 
 log = logging.getLogger(__name__)
@@ -403,6 +404,19 @@ def _process_scene(task: tuple[str, str]) -> dict:
     return res
 
 
+def _check_memory(settings: ClipSettings) -> None:
+    """Refuse an input grid whose dense occupancy (bool ``[T, Z, H, W]``, built per frame and
+    then stacked: twice) exceeds the machine's memory, before anything is read or written."""
+    t, z, h, w = settings.input_shape
+    refusal = memory_refusal(
+        2 * t * z * h * w,
+        f"a {h} x {w} x {z} input grid with {t} frames (the dense occupancy of one clip)",
+        "use a coarser --voxel (data.grid.voxel_size) or a smaller --grid-crop",
+    )
+    if refusal:
+        raise ConfigError(f"preprocess: {refusal}")
+
+
 def _input_shape(settings: ClipSettings) -> tuple[int, ...] | None:
     return None if settings.input_voxel_scale == (1.0, 1.0, 1.0) else settings.input_shape
 
@@ -519,6 +533,7 @@ def preprocess(
         max_points=max_points,
         strict_categories=strict_categories,
     )
+    _check_memory(settings)
     out = Path(out)
     reader = _reader(root, version, settings)
     split_scenes = resolve_splits(root, splits)
