@@ -327,7 +327,8 @@ def skipped_summary(skipped: list[dict]) -> dict[str, int]:
 
 
 def _describe_skips(skipped: list[dict]) -> str:
-    """``2 scene too short (synth-0000: scene too short ...); 1 ...``: one example per kind."""
+    """``2 scene too short (e.g. synth-0000: scene too short ...); 1 ...``: per kind, the
+    count and its first item."""
     parts = []
     for kind, n in skipped_summary(skipped).items():
         first = next(e for e in skipped if e.get("kind", "other") == kind)
