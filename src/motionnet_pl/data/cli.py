@@ -66,6 +66,12 @@ def _parser() -> argparse.ArgumentParser:
         "authors' (release), the earlier split by name (devkit), or root/splits.json (root)",
     )
     c.add_argument("--on-error", choices=("skip", "raise"), default="skip")
+    c.add_argument(
+        "--no-strict-categories",
+        action="store_true",
+        help="map category names outside the official nuScenes list to 'others' (default: "
+        "drop the clips that show them)",
+    )
     c.add_argument("--no-progress", action="store_true")
 
     i = sub.add_parser("info", help="print the counts and skipped items of a cache")
@@ -102,6 +108,7 @@ def _preprocess(args) -> None:
         representation=args.representation,
         input_voxel_scale=tuple(args.input_voxel_scale),
         max_points=args.max_points,
+        strict_categories=not args.no_strict_categories,
         workers=args.workers,
         progress=not args.no_progress,
         on_error=args.on_error,
@@ -115,7 +122,8 @@ def _print_counts(manifest: dict) -> None:
     for split, c in manifest["counts"].items():
         if isinstance(c, dict):
             print(f"{split}: {c['scenes']} scenes, {c['clips']} clips, {c['pairs']} pairs")
-    print(f"skipped: {len(manifest['skipped'])}")
+    kinds = ", ".join(f"{n} {k}" for k, n in manifest.get("skipped_kinds", {}).items())
+    print(f"skipped: {len(manifest['skipped'])}" + (f" ({kinds})" if kinds else ""))
 
 
 def _info(args) -> None:
