@@ -178,7 +178,11 @@ def test_bad_sweep_file_is_a_counted_skip_or_raises(root, tmp_path):
     sweeps = reader.lidar_sweeps(reader.scene_by_name("synth-0001")["token"])
     bad = root / sweeps[40]["filename"]  # the current sweep of val clip synth-0001_0040
     data = bad.read_bytes()
-    splits = {"val": ["synth-0001"]}
+    splits = {"train": ["synth-0000"], "val": ["synth-0001"]}  # train keeps the cache non-empty
+
+    def val_files():
+        return [f for f in _npz_files(tmp_path) if f.startswith("val/")]
+
     try:
         bad.write_bytes(data[:-3])
         manifest = preprocess(root, tmp_path, grid=GRID, splits=splits, progress=False)
@@ -187,10 +191,10 @@ def test_bad_sweep_file_is_a_counted_skip_or_raises(root, tmp_path):
         (skip,) = manifest["skipped"]
         assert skip["item"] == "synth-0001_0040"
         assert bad.name in skip["reason"] and "truncated" in skip["reason"]
-        assert _npz_files(tmp_path) == []
+        assert val_files() == []
         with pytest.raises(PointCloudError, match=bad.name):
             preprocess(root, tmp_path, grid=GRID, splits=splits, progress=False, on_error="raise")
-        assert _npz_files(tmp_path) == []
+        assert val_files() == []
     finally:
         bad.write_bytes(data)
     manifest = preprocess(root, tmp_path, grid=GRID, splits=splits, progress=False)
@@ -204,7 +208,7 @@ def test_short_and_absent_scenes_are_reported(root, tmp_path):
         root, tmp_path, grid=GRID, splits=splits, history_train=80, progress=False
     )
     assert manifest["counts"]["train"] == {"scenes": 1, "clips": 0, "pairs": 0}
-    assert manifest["counts"]["val"]["clips"] == 2
+    assert manifest["counts"]["val"]["clips"] == len(VAL_CLIPS)
     items = {s["item"]: s["reason"] for s in manifest["skipped"]}
     assert "1 of 2 listed scenes are not in the dataset: scene-0999" in items["split train"]
     assert "scene too short for a clip: 71 sweeps" in items["synth-0000"]
