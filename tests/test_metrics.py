@@ -234,10 +234,11 @@ def test_errors_at_every_horizon_as_the_release():
             assert got[f"err_{group}_{stat}_1.0s"] == got[f"err_{group}_{stat}"]
     with pytest.raises(ValueError, match="horizons"):
         MotionNetMetrics(horizons=(4, 4))
-    with pytest.raises(ValueError, match="beyond the 20 future steps"):
-        MotionNetMetrics(border=1, horizons=(24,)).update(
-            pred, logits, target, valid, cat, non_empty
-        )
+    beyond = MotionNetMetrics(border=1, horizons=(4, 24))  # 24 > the 20 future steps
+    beyond.update(pred, logits, target, valid, cat, non_empty)
+    got = _values(beyond)
+    assert got["err_slow_mean_0.2s"] == pytest.approx(0.4, rel=1e-5)
+    assert math.isnan(got["err_slow_mean_1.2s"]) and math.isnan(got["err_fast_median_1.2s"])
 
 
 def test_horizon_table_lists_every_horizon_of_rows_that_have_them():

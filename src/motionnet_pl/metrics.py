@@ -65,8 +65,8 @@ class MotionNetMetrics(Metric):
     At each of ``horizons`` (future sweeps, 1-based; default 0.2, 0.4, ..., 1.0 s) the same
     groups as the release's evaluation: static cells as above, slow and fast by the 1.0 s (last
     step) ground-truth norm, on the non-empty cells valid at that horizon, the error at that
-    horizon: keys ``err_<group>_<mean|median>_<t>s`` (``horizon_keys``). At 1.0 s they equal
-    the headline keys.
+    horizon: keys ``err_<group>_<mean|median>_<t>s`` (``horizon_keys``; NaN for a horizon beyond
+    the clips' future steps). At 1.0 s they equal the headline keys.
 
     Classification, on non-empty cells whose target is one-hot (max >= 1 - 1e-6): per-class
     accuracy from the pooled confusion matrix (NaN for an absent class), ``mca`` = mean of the
@@ -166,10 +166,6 @@ class MotionNetMetrics(Metric):
             raise ValueError(
                 f"MotionNetMetrics: eval_step {self.eval_step} out of range for {s} steps"
             )
-        if any(step > s for step in self.horizons):
-            raise ValueError(
-                f"MotionNetMetrics: horizons {list(self.horizons)} beyond the {s} future steps"
-            )
         if 2 * self.border >= min(h, w):
             raise ValueError(
                 f"MotionNetMetrics: border {self.border} leaves no cell of a {h} x {w} grid"
@@ -217,6 +213,8 @@ class MotionNetMetrics(Metric):
             "fast": ~static & (last >= slow_max) & (last < fast_max),
         }
         for step in self.horizons:
+            if step > target_disp.shape[1]:
+                continue  # beyond a shorter future (data.future_steps): its keys stay NaN
             i = step - 1
             at = region & valid[:, i].bool()
             err = torch.linalg.vector_norm(pred_disp[:, i] - target_disp[:, i], dim=1)
