@@ -45,17 +45,23 @@ def load_weights(module: torch.nn.Module, path: str | Path, fmt: str = "auto") -
     """Load a checkpoint into ``module`` (a MotionNetModule); returns the format used.
 
     ``fmt``: ``lightning`` (a dict with ``state_dict``), ``official`` (the authors' release,
-    a dict with ``model_state_dict``) or ``auto``.
+    a dict with ``model_state_dict``, or from its MGDA scripts ``encoder_state_dict`` and
+    ``head_state_dict``) or ``auto``.
     """
     path = Path(path)
     if fmt not in ("auto", "lightning", "official"):
         raise CheckpointError(f"checkpoint_format={fmt!r}: expected auto, lightning or official")
     if fmt in ("auto", "official"):
+        from motionnet_pl.models.official import MGDA_KEYS, STATE_DICT_KEY
+
         obj = _read(path)
-        if isinstance(obj, dict) and "model_state_dict" in obj:
+        if isinstance(obj, dict) and (STATE_DICT_KEY in obj or all(k in obj for k in MGDA_KEYS)):
             fmt = "official"
         elif fmt == "official":
-            raise CheckpointError(f"{path}: not an official checkpoint (no 'model_state_dict')")
+            raise CheckpointError(
+                f"{path}: not an official checkpoint (no 'model_state_dict', nor the MGDA "
+                "scripts' 'encoder_state_dict' and 'head_state_dict')"
+            )
     else:
         obj = _read(path)
     if fmt == "official":
