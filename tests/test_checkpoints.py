@@ -34,3 +34,53 @@ def test_the_authors_files_are_detected_and_loaded(tmp_path, mgda):
     with pytest.raises(CheckpointError, match="not an official checkpoint"):
         torch.save({"state_dict": source.state_dict()}, tmp_path / "ours.ckpt")
         load_weights(target, tmp_path / "ours.ckpt", "official")
+
+
+SMALL = ["data.grid.x_range=[-4,4]", "data.grid.y_range=[-4,4]"]
+
+
+@pytest.mark.parametrize(
+    "choice",
+    ["model/backbone=stpn", "model/backbone=stpn_tsm", "model/backbone=stpn_late", "model=lstm"],
+)
+def test_a_checkpoint_carries_its_config_and_rebuilds_its_network(tmp_path, choice):
+    from motionnet_pl.checkpoints import CONFIG_KEY, checkpoint_config, load_network
+    from motionnet_pl.train import build_module
+    from tests.helpers import compose_train
+
+    cfg = compose_train(choice, *SMALL)
+    torch.manual_seed(0)
+    module = build_module(cfg)
+    module.run_config = checkpoint_config(cfg)
+    checkpoint = {"state_dict": module.state_dict()}
+    module.on_save_checkpoint(checkpoint)  # what Lightning calls when it writes a checkpoint
+    path = tmp_path / "run.ckpt"
+    torch.save(checkpoint, path)
+
+    loaded = load_network(path)
+    assert loaded.fmt == "lightning" and type(loaded.net) is type(module.net)
+    assert type(loaded.net.backbone) is type(module.net.backbone)
+    carried = torch.load(path, weights_only=True)[CONFIG_KEY]  # plain data: no pickle
+    assert carried == loaded.config
+    assert carried["data"]["grid"]["x_range"] == [-4, 4] and carried["data"]["num_frames"] == 5
+    assert carried["postprocess"]["min_norm"] == 0.2 and carried["code_version"]["package"]
+    bev = (torch.rand(1, 5, 13, 32, 32) > 0.9).float()
+    module.eval()
+    with torch.no_grad():
+        a, b = module.net(bev), loaded.net(bev)
+    for field in ("disp", "cls", "state"):
+        torch.testing.assert_close(getattr(a, field), getattr(b, field), rtol=0, atol=0)
+
+
+def test_an_older_checkpoint_without_config_says_so(tmp_path):
+    from motionnet_pl.checkpoints import load_network
+    from motionnet_pl.train import build_module
+    from tests.helpers import compose_train
+
+    module = build_module(compose_train("model=lstm", *SMALL))
+    path = tmp_path / "old.ckpt"
+    torch.save({"state_dict": module.state_dict()}, path)
+    with pytest.raises(CheckpointError, match="holds no config, an older checkpoint"):
+        load_network(path)
+    cfg = compose_train("model=lstm", *SMALL)
+    assert type(load_network(path, cfg.model).net) is type(module.net)

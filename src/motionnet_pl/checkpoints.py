@@ -1,11 +1,33 @@
-"""Loading weights into a MotionNetModule: our Lightning checkpoints or the authors' release."""
+"""Checkpoints: the config they carry, and loading their networks and weights.
+
+Our Lightning checkpoints carry the run's resolved config under ``CONFIG_KEY`` as plain data
+(``checkpoint_config``: model, data settings, postprocess, metrics, the code version), so that
+``load_network`` rebuilds the network a checkpoint was trained with, any backbone included;
+the authors' files (``models.official``) hold the release's MotionNet.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
+from torch import nn
+
+CONFIG_KEY = "motionnet_config"
+# The data settings a network depends on (the rest of ``data`` says where data lives).
+DATA_KEYS = (
+    "grid",
+    "num_frames",
+    "frame_spacing",
+    "future_steps",
+    "ego_compensation",
+    "sync",
+    "representation",
+    "input_voxel_scale",
+    "max_points",
+)
 
 
 class CheckpointError(ValueError):
@@ -84,3 +106,98 @@ def load_weights(module: torch.nn.Module, path: str | Path, fmt: str = "auto") -
         raise CheckpointError(f"{path}: checkpoint of another architecture: {problems}")
     module.load_state_dict(state)
     return fmt
+
+
+def checkpoint_config(cfg: Any) -> dict[str, Any]:
+    """The plain-data config a checkpoint carries: the resolved ``model``, ``postprocess`` and
+    ``metrics`` groups, the data settings of ``DATA_KEYS`` and the code version."""
+    from omegaconf import OmegaConf
+
+    import motionnet_pl
+    from motionnet_pl.utils.tracking import git_commit
+
+    def plain(node: Any) -> Any:
+        return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+    data = cfg.get("data") or {}
+    return {
+        "model": plain(cfg.get("model")),
+        "data": {k: plain(data[k]) for k in DATA_KEYS if k in data},
+        "postprocess": plain(cfg.get("postprocess")),
+        "metrics": plain(cfg.get("metrics")),
+        "code_version": {"package": motionnet_pl.__version__, "git": git_commit()},
+    }
+
+
+@dataclass
+class LoadedNetwork:
+    """A network built from a checkpoint: ``net`` (eval mode, CPU), the ``config`` it carried
+    (``checkpoint_config``; None for the authors' files and older checkpoints) and ``fmt``
+    (``lightning``, ``official`` or ``random``)."""
+
+    net: nn.Module
+    config: dict[str, Any] | None
+    fmt: str
+
+
+def read_checkpoint(path: str | Path) -> Any:
+    """A checkpoint file read with ``weights_only=True``; ``CheckpointError`` if it cannot be."""
+    return _read(Path(path))
+
+
+def load_network(path: str | Path | None, model_cfg: Any | None = None) -> LoadedNetwork:
+    """The network ``path`` was trained with, its weights loaded (``path`` None: the release's
+    architecture, randomly initialised).
+
+    Lightning checkpoints are rebuilt from the model config they carry (any backbone in
+    ``conf/model``, a plugin's included); ``model_cfg`` (a ``_target_`` mapping) wins over it,
+    and is the way to load an older checkpoint without one. The authors' files give the
+    release's MotionNet. Raises ``CheckpointError`` naming what the file holds when the
+    weights do not fit the network.
+    """
+    from motionnet_pl.models.official import (
+        MGDA_KEYS,
+        STATE_DICT_KEY,
+        build_official_architecture,
+        load_official_checkpoint,
+    )
+
+    if path is None:
+        return LoadedNetwork(build_official_architecture().eval(), None, "random")
+    path = Path(path)
+    obj = _read(path)
+    if isinstance(obj, dict) and (STATE_DICT_KEY in obj or all(k in obj for k in MGDA_KEYS)):
+        return LoadedNetwork(load_official_checkpoint(path), None, "official")
+    if not isinstance(obj, dict) or "state_dict" not in obj:
+        keys = list(obj)[:5] if isinstance(obj, dict) else type(obj).__name__
+        raise CheckpointError(
+            f"{path}: foreign checkpoint: expected a Lightning checkpoint with 'state_dict' "
+            f"or an official one with 'model_state_dict', found {keys}"
+        )
+    carried = obj.get(CONFIG_KEY)
+    state = {k[len("net.") :]: v for k, v in obj["state_dict"].items() if k.startswith("net.")}
+    if model_cfg is None and carried is not None:
+        model_cfg = carried.get("model")
+    if model_cfg is None:
+        net, what = build_official_architecture(), "the release's MotionNet"
+    else:
+        from hydra.utils import instantiate
+
+        net, what = instantiate(model_cfg), _target_name(model_cfg)
+    problems = describe_mismatch(net.state_dict(), state)
+    if problems:
+        hint = (
+            ""
+            if carried is not None or model_cfg is not None
+            else " (the file holds no config, an older checkpoint: pass its model config)"
+        )
+        raise CheckpointError(f"{path}: its weights do not fit {what}: {problems}{hint}")
+    net.load_state_dict(state)
+    return LoadedNetwork(net.eval(), carried, "lightning")
+
+
+def _target_name(model_cfg: Any) -> str:
+    target = model_cfg.get("_target_", "?") if hasattr(model_cfg, "get") else "?"
+    backbone = model_cfg.get("backbone") if hasattr(model_cfg, "get") else None
+    inner = backbone.get("_target_") if hasattr(backbone, "get") else None
+    return f"{target}" + (f" with backbone {inner}" if inner else "")

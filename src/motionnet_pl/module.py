@@ -105,6 +105,9 @@ class MotionNetModule(L.LightningModule):
         self._test_times: list[float] = []
         # The last test evaluation, NaN included (a group with no cells), for reports.
         self.test_results: dict[str, float] = {}
+        # The run's config as plain data (checkpoints.checkpoint_config), set by the app and
+        # written into every checkpoint so that it can be rebuilt without retyping overrides.
+        self.run_config: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ forward
     def forward(self, bev: torch.Tensor) -> MotionNetOutput:
@@ -258,6 +261,24 @@ class MotionNetModule(L.LightningModule):
                 self.log(f"{stage}/{key}", value, sync_dist=True)
         metric.reset()
         return results
+
+    def predict_step(self, batch: dict[str, Any], batch_idx: int) -> dict[str, Any]:
+        """``trainer.predict`` on a cache: per clip the absolute, jitter-suppressed motion
+        ``disp [B, 20, 2, H, W]`` (metres), the class ``cls [B, H, W]`` and motion state
+        ``state [B, H, W]`` (argmax; 1 everywhere for a head without state), and ``clip_id``."""
+        outputs = self(batch["bev"])
+        return {
+            "clip_id": batch.get("clip_id"),
+            "disp": self.predict_abs_disp(outputs),
+            "cls": outputs.cls.argmax(dim=1),
+            "state": outputs.state.argmax(dim=1),
+        }
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        from motionnet_pl.checkpoints import CONFIG_KEY
+
+        if self.run_config is not None:
+            checkpoint[CONFIG_KEY] = self.run_config
 
     # ---------------------------------------------------------------- optimizer
     def configure_optimizers(self):

@@ -126,6 +126,7 @@ class MotionNetDataModule(L.LightningDataModule):
         self.limit_clips = limit_clips
         self.progress = progress
         self.datasets: dict[str, ClipDataset] = {}
+        self.predict_split = "test"
 
     @property
     def grid(self) -> Grid:
@@ -217,3 +218,7 @@ class MotionNetDataModule(L.LightningDataModule):
 
     def test_dataloader(self) -> DataLoader:
         return self._loader("test", self.eval_batch_size, shuffle=False)
+
+    def predict_dataloader(self) -> DataLoader:
+        """``trainer.predict``: the clips of ``predict_split`` (default the test split)."""
+        return self._loader(self.predict_split, self.eval_batch_size, shuffle=False)
