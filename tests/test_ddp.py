@@ -285,6 +285,8 @@ def test_train_app_under_ddp_logs_once_from_rank_zero(tmp_path):
             "logger.experiment_name=ddp",
             "trainer.limit_train_batches=1",
             "trainer.limit_val_batches=1",
+            # 4.5 s scenes: 2 val and 2 test clips by the release's walk, one per rank.
+            "data.synthetic.duration_s=4.5",
         ],
         capture_output=True,
         text=True,
@@ -292,7 +294,9 @@ def test_train_app_under_ddp_logs_once_from_rank_zero(tmp_path):
         timeout=300,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert proc.stdout.count("| Static Model |") == 1, proc.stdout[-3000:]
+    # One table (rank 0's): one Static Model row and one per horizon below it.
+    assert proc.stdout.count("| Static Model |") == 1 + 5, proc.stdout[-3000:]
+    assert proc.stdout.count("| Static Model | 1.0 s |") == 1, proc.stdout[-3000:]
 
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/runs/mlflow.db")
     runs = client.search_runs([client.get_experiment_by_name("ddp").experiment_id])
