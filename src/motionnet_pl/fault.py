@@ -17,7 +17,6 @@
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import logging
 import os
 import random
@@ -326,18 +325,6 @@ def sqlite_path(uri: str) -> Path | None:
     return Path(uri[len("sqlite:///") :].split("?", 1)[0])
 
 
-@contextlib.contextmanager
-def file_lock(path: Path) -> Iterator[None]:
-    """An exclusive ``flock`` on ``path`` (created), across processes of this machine."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a+") as f:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
-
-
 def prepare_tracking_store(
     uri: str, experiment_name: str | None = None, artifact_location: str | None = None
 ) -> str:
@@ -349,7 +336,9 @@ def prepare_tracking_store(
     uri = sqlite_uri_with_timeout(uri)
     from mlflow.tracking import MlflowClient
 
-    with file_lock(db.with_name(db.name + ".lock")):
+    from motionnet_pl.utils.locks import file_lock
+
+    with file_lock(db.with_name(db.name + ".lock"), f"the MLflow store {db}"):
         client = MlflowClient(tracking_uri=uri)
         if experiment_name and client.get_experiment_by_name(experiment_name) is None:
             client.create_experiment(experiment_name, artifact_location=artifact_location)

@@ -150,7 +150,7 @@ def test_the_synthetic_world_is_generated_once_while_others_wait(
     assert calls == []  # found complete after the wait: not generated a second time
     assert f"waiting for the synthetic world {root}" in capsys.readouterr().err
     dm.setup("fit")
-    assert len(dm.datasets["train"]) == 2
+    assert len(dm.datasets["train"]) == 4  # both clips of the 2 train pairs (train_clips=all)
 
 
 @pytest.mark.slow  # 4 training processes at once on a fresh home: some minutes on 2 cores
