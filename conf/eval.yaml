@@ -11,6 +11,7 @@ defaults:
   - paths: default
   - hydra: default
   - experiment: null
+  - debug: null            # after the experiment: fdr | limit | overfit | profiler | smoke
 
 task_name: eval
 method_name: MotionNet
@@ -18,6 +19,8 @@ seed: 42
 ckpt_path: ???            # a checkpoint file
 checkpoint_format: auto   # auto | lightning | official (the authors' model_state_dict format)
 baseline_static: true
+tags: []                  # MLflow tags of the run (each `name` or `name:value`)
+print_config: true        # print the composed config as a tree at start
 
 postprocess:
   use_class: true

@@ -12,6 +12,9 @@ defaults:
   - paths: default
   - hydra: default
   - experiment: null
+  # After the experiment, so they win over it (as in the Lightning-Hydra template).
+  - hparams_search: null   # -m hparams_search=optuna_lr_batch_loss: an Optuna search
+  - debug: null            # fdr | limit | overfit | profiler | smoke
 
 task_name: train
 method_name: MotionNet
@@ -21,6 +24,8 @@ test: true
 ckpt_path: null          # resume: a Lightning checkpoint path, or "last"
 baseline_static: true    # add the Static Model row (zero motion) to the table
 optimized_metric: null   # a key of the results (e.g. test/err_fast_mean) returned to sweepers
+tags: []                 # MLflow tags of the run (each `name` or `name:value`), e.g. tags=[baseline,lr:high]
+print_config: true       # print the composed config as a tree at start
 
 # Jitter suppression at inference (SPEC section 3).
 postprocess:

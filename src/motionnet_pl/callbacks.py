@@ -7,12 +7,15 @@ uploads them to the job's MLflow run under ``figures/``.
 ``MLflowSweepCallback`` (``conf/hydra/default.yaml: callbacks``) creates one MLflow parent run
 when a multirun starts; every job's run becomes its child (tag ``mlflow.parentRunId``, read by
 ``motionnet_pl.utils.tracking.job_tags``). When the multirun ends it writes the sweep's
-paper-style report (``motionnet_pl.report``) into the sweep folder, logs it to the parent run
-and closes the parent run.
+paper-style report (``motionnet_pl.report``) into the sweep folder, logs it to the parent run,
+tags the best trial of an Optuna search (``best_trial=true``) and closes the parent run. A sweep
+that stops on an error (a launcher that cannot launch) closes it FAILED with the error.
 """
 
 from __future__ import annotations
 
+import atexit
+import json
 import logging
 import os
 from pathlib import Path
@@ -100,16 +103,90 @@ class BEVFigureLogger(L.Callback):
 
 
 def _resolved_logger(config: DictConfig) -> dict[str, Any] | None:
-    """The job config's logger group, resolved (None when the sweep has no MLflow logger)."""
+    """The job config's MLflow logger node, resolved (None when the sweep logs no MLflow)."""
     from hydra.core.hydra_config import HydraConfig
+
+    from motionnet_pl.utils.tracking import mlflow_logger_node, resolve_tracking_uri
 
     if not HydraConfig.initialized():
         # `${hydra:...}` interpolations (paths.root_dir) need it; the sweeper sets it per job.
         HydraConfig.instance().set_config(config)
-    logger = config.get("logger")
-    if not logger or "MLFlowLogger" not in str(logger.get("_target_", "")):
+    node = mlflow_logger_node(config.get("logger"))
+    if node is None:
         return None
-    return OmegaConf.to_container(logger, resolve=True)
+    logger = OmegaConf.to_container(node, resolve=True)
+    logger["tracking_uri"] = resolve_tracking_uri(logger.get("tracking_uri"))
+    return logger
+
+
+def check_sweep(config: DictConfig) -> None:
+    """Before the parent run is opened: the launcher and sweeper import, and the sweep's
+    config (its values before the swept keys are set) passes ``validate_job_config``."""
+    from hydra.utils import get_class
+
+    from motionnet_pl.schema import ConfigError
+    from motionnet_pl.train import validate_job_config
+
+    choices = dict(config.hydra.runtime.choices)
+    for group in ("launcher", "sweeper"):
+        target = str(config.hydra[group].get("_target_", ""))
+        try:
+            get_class(target)
+        except Exception as err:  # noqa: BLE001 - any import failure: name the plugin
+            cause = err.__cause__ or err
+            raise ConfigError(
+                f"hydra/{group}={choices.get(f'hydra/{group}')}: cannot import {target} "
+                f"({cause}); install its Hydra plugin"
+            ) from None
+    validate_job_config(config, require_values=False)
+
+
+# Parent runs of multiruns still open in this process: fail_open_sweeps closes them on an error.
+_OPEN_SWEEPS: dict[str, str] = {}  # parent run id -> tracking URI
+
+
+def fail_open_sweeps(error: BaseException | str) -> None:
+    """Close every open sweep parent run FAILED, with the error as tag ``error``."""
+    from mlflow.tracking import MlflowClient
+
+    text = error if isinstance(error, str) else f"{type(error).__name__}: {error}"
+    for run_id, uri in list(_OPEN_SWEEPS.items()):
+        _OPEN_SWEEPS.pop(run_id, None)
+        try:
+            client = MlflowClient(tracking_uri=uri)
+            client.set_tag(run_id, "error", text[:5000])
+            client.set_terminated(run_id, "FAILED")
+        except Exception as err:  # noqa: BLE001 - never hide the sweep's own error
+            log.warning("could not close the sweep's MLflow run %s: %s", run_id, err)
+
+
+def _fail_at_exit() -> None:
+    if _OPEN_SWEEPS:
+        fail_open_sweeps("the multirun stopped before its end (see the console output)")
+
+
+def tag_best_trial(client: Any, parent_id: str, results_file: Path) -> str | None:
+    """Tag the child run of an Optuna search's best trial ``best_trial=true`` and the parent
+    with its run id, value and parameters; returns that run id (None without a search)."""
+    if not results_file.is_file():
+        return None
+    best = OmegaConf.to_container(OmegaConf.load(results_file), resolve=True)
+    parent = client.get_run(parent_id)
+    runs = client.search_runs(
+        [parent.info.experiment_id],
+        filter_string=(
+            f"tags.mlflow.parentRunId = '{parent_id}' and tags.job_num = '{best['best_trial']}'"
+        ),
+    )
+    if not runs:
+        log.warning("no child run of trial %s under %s", best["best_trial"], parent_id)
+        return None
+    run_id = runs[0].info.run_id
+    client.set_tag(run_id, "best_trial", "true")
+    client.set_tag(parent_id, "best_trial_run_id", run_id)
+    client.set_tag(parent_id, "best_value", str(best["best_value"]))
+    client.set_tag(parent_id, "best_params", json.dumps(best["best_params"], sort_keys=True))
+    return run_id
 
 
 class MLflowSweepCallback(HydraCallback):
@@ -127,6 +204,7 @@ class MLflowSweepCallback(HydraCallback):
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from mlflow.tracking import MlflowClient
 
+        check_sweep(config)  # a bad sweep opens no run
         logger = _resolved_logger(config)
         if logger is None:
             return
@@ -155,6 +233,8 @@ class MLflowSweepCallback(HydraCallback):
             },
         )
         self.parent_id = parent.info.run_id
+        _OPEN_SWEEPS[self.parent_id] = self.tracking_uri
+        atexit.register(_fail_at_exit)
         sweep_dir.mkdir(parents=True, exist_ok=True)
         (sweep_dir / PARENT_RUN_FILE).write_text(self.parent_id + "\n")
         # In-process and local launchers inherit the environment; others read the file.
@@ -177,7 +257,10 @@ class MLflowSweepCallback(HydraCallback):
             return
         os.environ.pop(PARENT_RUN_ENV, None)
         client = MlflowClient(tracking_uri=self.tracking_uri)
+        _OPEN_SWEEPS.pop(self.parent_id, None)
         status = "FINISHED"
+        sweep_dir = Path(str(config.hydra.sweep.dir))
+        tag_best_trial(client, self.parent_id, sweep_dir / "optimization_results.yaml")
         if self.report:
             from motionnet_pl.report import report_sweep
 

@@ -10,9 +10,17 @@ import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from motionnet_pl.train import CONF_DIR, build_logger, build_module, evaluate_static, report
+from motionnet_pl.train import (
+    CONF_DIR,
+    build_loggers,
+    build_module,
+    evaluate_static,
+    print_config,
+    report,
+    validate_job_config,
+)
 from motionnet_pl.utils.config import register_resolvers
-from motionnet_pl.utils.errors import friendly_errors
+from motionnet_pl.utils.errors import friendly_errors, run_hydra_app
 
 register_resolvers()
 
@@ -23,15 +31,17 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     from motionnet_pl.checkpoints import load_weights
     from motionnet_pl.utils.tracking import log_config, log_run_metadata
 
+    validate_job_config(cfg)  # before any run is opened or file written
+    print_config(cfg)
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
     out_dir = Path(cfg.paths.output_dir)
     module = build_module(cfg)
     fmt = load_weights(module, cfg.ckpt_path, cfg.get("checkpoint_format", "auto"))
     datamodule = instantiate(cfg.data)
-    logger = build_logger(cfg)
+    loggers, logger = build_loggers(cfg)
     figures = BEVFigureLogger(str(out_dir / "figures"), num_val=0, num_test=cfg.get("figures", 4))
-    trainer = instantiate(cfg.trainer, logger=logger or False, callbacks=[figures])
+    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=[figures])
     if logger is not None:
         log_config(logger, cfg, out_dir)
         logger.experiment.set_tag(logger.run_id, "checkpoint_format", fmt)
@@ -49,8 +59,13 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval")
 @friendly_errors
-def main(cfg: DictConfig) -> None:
+def hydra_main(cfg: DictConfig) -> None:
     evaluate(cfg)
+
+
+def main() -> None:
+    """``motionnet-eval``: errors about the command line or the config are one line, exit 2."""
+    run_hydra_app(hydra_main, "eval")
 
 
 if __name__ == "__main__":

@@ -14,12 +14,21 @@ from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf
 
 from motionnet_pl.utils.config import register_resolvers
-from motionnet_pl.utils.errors import friendly_errors
+from motionnet_pl.utils.errors import friendly_errors, run_hydra_app
 
 log = logging.getLogger(__name__)
 register_resolvers()
 
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+
+def _conf_dir() -> str:
+    """The configs: ``motionnet_pl/conf`` of an installed wheel, else ``conf/`` of the checkout."""
+    packaged = Path(__file__).resolve().parent / "conf"
+    if (packaged / "train.yaml").is_file():
+        return str(packaged)
+    return str(Path(__file__).resolve().parents[2] / "conf")
+
+
+CONF_DIR = _conf_dir()
 
 
 def compose_config(config_name: str, *overrides: str) -> DictConfig:
@@ -71,25 +80,83 @@ def build_module(cfg: DictConfig):
     )
 
 
-def build_logger(cfg: DictConfig, run_id: str | None = None):
-    """The MLflow logger, after checking that its store can be reached; ``run_id`` continues
-    that run (a resumed job). SQLite stores get a busy timeout and are created once under a
-    file lock, so the jobs of a multirun can share one."""
-    from motionnet_pl.fault import prepare_tracking_store
-    from motionnet_pl.utils.tracking import check_tracking_uri, job_tags
+def validate_job_config(cfg: DictConfig, require_values: bool = True) -> None:
+    """Everything checkable before anything is opened or written: mandatory values (unless
+    ``require_values=False``: a sweep's config, whose jobs may set them), the top-level keys,
+    the logger nodes and the groups' schemas (``schema.validate_config``)."""
+    from motionnet_pl.schema import ConfigError, validate_config
+    from motionnet_pl.utils.config import missing_values
+    from motionnet_pl.utils.tracking import check_logger_config, config_tags
 
-    if not cfg.get("logger") or "_target_" not in cfg.logger:
-        return None  # no logger group (an experiment may still set a field of it)
-    check_tracking_uri(cfg.logger.tracking_uri)
-    uri = prepare_tracking_store(
-        cfg.logger.tracking_uri,
-        cfg.logger.get("experiment_name"),
-        cfg.logger.get("artifact_location"),
+    missing = missing_values(cfg) if require_values else []
+    if missing:
+        raise ConfigError(f"config {missing[0]}: a value is required (give {missing[0]}=...)")
+    seed = cfg.get("seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        raise ConfigError(f"config seed={seed!r}: expected an integer or null")
+    metric = cfg.get("optimized_metric")
+    if metric is not None and not isinstance(metric, str):
+        raise ConfigError(f"config optimized_metric={metric!r}: expected a result key or null")
+    config_tags(cfg.get("tags"))
+    check_logger_config(cfg.get("logger"))
+    validate_config(cfg)
+
+
+def build_loggers(cfg: DictConfig, run_id: str | None = None) -> tuple[list[Any], Any]:
+    """``(loggers, the MLflow logger or None)`` of the logger node (``tracking.logger_nodes``).
+
+    The MLflow logger comes first (callbacks upload figures through ``trainer.logger``); its
+    store is checked and prepared first (SQLite: a busy timeout, created once under a file
+    lock, so the jobs of a multirun can share one); ``run_id`` continues that run (a resumed
+    job). Without an MLflow logger, figures, tables and the model stay in the job's folder.
+    """
+    from motionnet_pl.fault import prepare_tracking_store
+    from motionnet_pl.utils.tracking import (
+        check_tracking_uri,
+        config_tags,
+        is_mlflow_logger_class,
+        job_tags,
+        logger_class,
+        logger_nodes,
+        resolve_tracking_uri,
     )
-    # Tags: experiment, table, row, git commit, overrides, and the sweep's parent run; tags the
-    # config sets itself (a table's row files) win over the derived ones.
-    tags = {**job_tags(cfg), **(cfg.logger.get("tags") or {})}
-    return instantiate(cfg.logger, tags=tags, tracking_uri=uri, run_id=run_id)
+
+    loggers, mlflow = [], None
+    for name, node in logger_nodes(cfg.get("logger")).items():
+        if not is_mlflow_logger_class(logger_class(name, node)):
+            loggers.append(instantiate(node))
+            continue
+        uri = resolve_tracking_uri(node.get("tracking_uri"))
+        check_tracking_uri(uri)
+        uri = prepare_tracking_store(
+            uri, node.get("experiment_name"), node.get("artifact_location")
+        )
+        # Tags: experiment, table, row, git commit, overrides, the sweep's parent run, then
+        # the config's `tags` list; tags the logger node sets itself (a row's) win.
+        own = node.get("tags")
+        own = OmegaConf.to_container(own, resolve=True) if isinstance(own, DictConfig) else own
+        tags = {**job_tags(cfg), **config_tags(cfg.get("tags")), **(own or {})}
+        mlflow = instantiate(node, tags=tags, tracking_uri=uri, run_id=run_id)
+        loggers.insert(0, mlflow)
+    if mlflow is None:
+        log.info("no MLflow logger: figures, tables and the model stay in %s", cfg.paths.output_dir)
+    return loggers, mlflow
+
+
+def print_config(cfg: DictConfig) -> None:
+    """The composed config as a tree, at the start of a job (``print_config=false``: off)."""
+    from motionnet_pl.utils.config import config_tree
+    from motionnet_pl.utils.tracking import is_rank_zero
+
+    if cfg.get("print_config", True) and is_rank_zero():
+        print(config_tree(cfg), flush=True)
+
+
+def mlflow_logger(loggers: list[Any]) -> Any | None:
+    """The MLflow logger among ``loggers`` (``build_loggers`` puts it first), or None."""
+    from lightning.pytorch.loggers import MLFlowLogger
+
+    return next((lg for lg in loggers if isinstance(lg, MLFlowLogger)), None)
 
 
 def build_callbacks(cfg: DictConfig, has_logger: bool = True) -> list[Any]:
@@ -138,28 +205,29 @@ def report(cfg: DictConfig, logger, rows: dict[str, dict[str, float]], out_dir: 
 
 
 def train(cfg: DictConfig) -> dict[str, Any]:
-    """Validate the config, resolve a resume, open the MLflow run; then ``fit_and_test``.
+    """Validate the config, print it, resolve a resume, open the loggers; then ``fit_and_test``.
 
-    An error on the way marks the MLflow run FAILED with the error (then propagates).
+    An error after the MLflow run is open marks it FAILED with the error (then propagates).
     """
     from motionnet_pl.fault import record_failure, resolve_resume
 
+    validate_job_config(cfg)  # before any run is opened or file written
+    print_config(cfg)
     ckpt_path, run_id = resolve_resume(cfg)
-    logger = build_logger(cfg, run_id=run_id)
+    loggers, mlflow = build_loggers(cfg, run_id=run_id)
     try:
-        from motionnet_pl.schema import validate_config
-
-        validate_config(cfg)
-        return fit_and_test(cfg, logger, ckpt_path, resumed=run_id is not None)
+        return fit_and_test(cfg, loggers, ckpt_path, resumed=run_id is not None)
     except Exception as err:
-        record_failure(logger, err)
+        record_failure(mlflow, err)
         raise
 
 
 def fit_and_test(
-    cfg: DictConfig, logger: Any, ckpt_path: str | None = None, resumed: bool = False
+    cfg: DictConfig, loggers: list[Any], ckpt_path: str | None = None, resumed: bool = False
 ) -> dict[str, Any]:
-    """Instantiate data, module, callbacks and trainer; fit (from ``ckpt_path``); test; report."""
+    """Instantiate data, module, callbacks and trainer; fit (from ``ckpt_path``); test; report.
+
+    Artifacts go to the MLflow logger of ``loggers`` (none without one)."""
     from motionnet_pl.fault import ResumedRunLogger, checkpoint_dirs, write_run_id
     from motionnet_pl.utils.tracking import (
         log_artifact,
@@ -176,8 +244,9 @@ def fit_and_test(
     module = build_module(cfg)
     if module.needs_pair:
         datamodule.pairs = True  # the temporal consistency terms train on pairs
-    callbacks = build_callbacks(cfg, has_logger=logger is not None)
-    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=logger or False)
+    logger = mlflow_logger(loggers)
+    callbacks = build_callbacks(cfg, has_logger=bool(loggers))
+    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     # Under DDP every rank runs this function; files, artifacts and the table are rank 0's.
     if logger is not None and trainer.is_global_zero:
         log_config(ResumedRunLogger(logger) if resumed else logger, cfg, out_dir)
@@ -214,12 +283,31 @@ def fit_and_test(
     return results
 
 
+def optimized_value(results: dict[str, Any], metric: str | None) -> float | None:
+    """The value a sweeper optimizes: ``results[metric]``; a key that is not there is an error
+    naming the keys there are."""
+    from motionnet_pl.schema import ConfigError
+
+    if not metric:
+        return None
+    if metric not in results:
+        keys = sorted(k for k, v in results.items() if isinstance(v, int | float))
+        raise ConfigError(
+            f"config optimized_metric={metric!r}: not a result of this run; available: "
+            + ", ".join(keys)
+        )
+    return float(results[metric])
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
 @friendly_errors
-def main(cfg: DictConfig) -> float | None:
-    results = train(cfg)
-    metric = cfg.get("optimized_metric")
-    return results.get(metric) if metric else None
+def hydra_main(cfg: DictConfig) -> float | None:
+    return optimized_value(train(cfg), cfg.get("optimized_metric"))
+
+
+def main() -> None:
+    """``motionnet-train``: errors about the command line or the config are one line, exit 2."""
+    run_hydra_app(hydra_main, "train")
 
 
 if __name__ == "__main__":

@@ -42,3 +42,41 @@ def flatten(cfg: DictConfig | Mapping | Any, prefix: str = "", sep: str = ".") -
         else:
             out[name] = value
     return out
+
+
+def missing_values(cfg: DictConfig) -> list[str]:
+    """Paths of the mandatory values (``???``) the config leaves unset (the hydra node aside)."""
+    return sorted(k for k in OmegaConf.missing_keys(cfg) if not str(k).startswith("hydra."))
+
+
+# Groups first, in the order data flows through the platform; the remaining keys after them.
+TREE_ORDER = ("data", "model", "loss", "optim", "trainer", "speed", "callbacks", "logger", "paths")
+
+
+def config_tree(cfg: DictConfig, resolve: bool = True) -> str:
+    """The config (without its hydra node) as an indented tree, one group per branch:
+
+    ```
+    config
+    ├── data
+    │   ├── batch_size: 1
+    ...
+    ```
+    """
+    container = OmegaConf.to_container(cfg, resolve=resolve)
+    container.pop("hydra", None)
+    keys = [k for k in TREE_ORDER if k in container] + [k for k in container if k not in TREE_ORDER]
+    lines = ["config"]
+
+    def walk(node: Any, prefix: str, items: list[tuple[str, Any]]) -> None:
+        for i, (key, value) in enumerate(items):
+            last = i == len(items) - 1
+            branch, indent = ("└── ", "    ") if last else ("├── ", "│   ")
+            if isinstance(value, Mapping) and value:
+                lines.append(f"{prefix}{branch}{key}")
+                walk(value, prefix + indent, list(value.items()))
+            else:
+                lines.append(f"{prefix}{branch}{key}: {value}")
+
+    walk(container, "", [(k, container[k]) for k in keys])
+    return "\n".join(lines)

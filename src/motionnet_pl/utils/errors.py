@@ -1,11 +1,22 @@
-"""Turn the platform's own errors into one clear line instead of a traceback wall."""
+"""Turn the platform's own errors into one clear line instead of a traceback wall.
+
+Every console script goes through here: ``friendly_errors`` (the task or ``main`` function),
+``ArgumentParser`` (argparse tools: defaults in ``--help``, a bad argument as one line) and
+``run_hydra_app`` (the Hydra apps: Hydra's own composition errors as one line too). Each prints
+``error: ...`` on stderr and exits with status 2. Errors that are not bad input (bugs) keep
+their traceback.
+"""
 
 from __future__ import annotations
 
+import argparse
 import functools
+import os
 import sys
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NoReturn
+
+EXIT_BAD_INPUT = 2
 
 
 def user_error_types() -> tuple[type[BaseException], ...]:
@@ -19,6 +30,8 @@ def user_error_types() -> tuple[type[BaseException], ...]:
         ConfigError,
         TrackingError,
         FileNotFoundError,
+        NotADirectoryError,
+        PermissionError,
     ]
     try:
         from motionnet_pl.data.cache import CacheError
@@ -33,6 +46,31 @@ def user_error_types() -> tuple[type[BaseException], ...]:
     except ImportError:
         pass
     return tuple(types)
+
+
+def hydra_error_types() -> tuple[type[BaseException], ...]:
+    """Hydra's and OmegaConf's errors about a command line or a config (not bugs)."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:  # the Optuna sweeper plugin's bad search space, where the plugin is installed
+        from hydra_plugins.motionnet_optuna.sweeper import SearchSpaceError
+    except ImportError:
+        return (HydraException, OmegaConfBaseException)
+    return (HydraException, OmegaConfBaseException, SearchSpaceError)
+
+
+def one_line(err: BaseException) -> str:
+    """The error's message on one line (Hydra's and OmegaConf's span several)."""
+    skip = ("full_key:", "object_type", "reference_type", "Set the environment variable")
+    lines = [ln.strip() for ln in str(err).splitlines()]
+    kept = [ln for ln in lines if ln and not ln.startswith(skip)]
+    return "; ".join(kept) or type(err).__name__
+
+
+def fail(message: str) -> NoReturn:
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(EXIT_BAD_INPUT)
 
 
 def in_multirun() -> bool:
@@ -59,9 +97,55 @@ def friendly_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
         try:
             return fn(*args, **kwargs)
         except user_error_types() as err:
-            print(f"error: {err}", file=sys.stderr)
             if in_multirun():
+                print(f"error: {err}", file=sys.stderr)
                 raise
-            sys.exit(2)
+            fail(str(err))
 
     return wrapper
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse for our tools: ``--help`` shows every default; a bad or missing argument is one
+    line ``error: ...`` (naming the tool's ``--help``) and exit 2."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> NoReturn:
+        fail(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
+def _validate_shown_config(config_name: str, argv: list[str]) -> None:
+    """Under ``--cfg``/``-c`` Hydra prints the config without running the job: compose it
+    here first and refuse a bad one as a run would."""
+    from hydra._internal.utils import get_args_parser
+
+    args, _ = get_args_parser().parse_known_args(argv)
+    if not args.cfg or args.help or args.hydra_help:
+        return
+    from motionnet_pl.train import compose_config, validate_job_config
+
+    validate_job_config(compose_config(args.config_name or config_name, *args.overrides))
+
+
+def run_hydra_app(hydra_main: Callable[[], Any], config_name: str) -> Any:
+    """Run a ``@hydra.main`` function; Hydra's errors about the command line or the config
+    (an unknown key, a bad override, an unknown config group option) become one line, exit 2.
+    ``HYDRA_FULL_ERROR=1`` keeps Hydra's own reporting (full tracebacks)."""
+    if os.environ.get("HYDRA_FULL_ERROR") == "1":
+        return hydra_main()
+    os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises instead of printing and exiting 1
+    try:
+        _validate_shown_config(config_name, sys.argv[1:])
+        return hydra_main()
+    except Exception as err:
+        from motionnet_pl.callbacks import fail_open_sweeps
+
+        fail_open_sweeps(err)  # a multirun stopped by a launcher or sweeper error
+        if isinstance(err, (*hydra_error_types(), *user_error_types())):
+            fail(one_line(err))
+        raise
+    finally:
+        os.environ.pop("HYDRA_FULL_ERROR", None)

@@ -19,6 +19,137 @@ class TrackingError(RuntimeError):
     """The MLflow tracking store cannot be used."""
 
 
+TRACKING_URI_ENV = "MLFLOW_TRACKING_URI"
+# Settings of the MLflow logger that experiment and row files set on the logger node; without
+# an MLflow logger (logger=csv) they have nothing to apply to and are left unused.
+MLFLOW_SETTINGS = ("experiment_name", "run_name", "tags", "tracking_uri", "artifact_location")
+
+
+def logger_nodes(logger_cfg: Any) -> dict[str, Any]:
+    """The loggers of the ``logger`` node, name -> node (``_target_`` and arguments).
+
+    The node may be one logger (``logger=mlflow``: named ``logger``), a template-style mapping
+    of named loggers (``logger=csv``: ``{csv: {...}}``), or both: one logger whose entries that
+    are themselves loggers are more loggers (``logger=many_loggers``). Any other entry of a
+    node without ``_target_`` is refused, so a mistyped logger cannot turn logging off.
+    """
+    from motionnet_pl.schema import ConfigError
+
+    if not logger_cfg:
+        return {}
+    if not isinstance(logger_cfg, DictConfig | dict):
+        raise ConfigError(f"config logger={logger_cfg!r}: expected a mapping, or null for none")
+    children = {
+        str(k): v
+        for k, v in logger_cfg.items()
+        if isinstance(v, DictConfig | dict) and "_target_" in v
+    }
+    if "_target_" in logger_cfg:
+        # Resolved here: the copy has no root for interpolations (`${task_name}`) to resolve in.
+        own = {
+            k: OmegaConf.to_container(v, resolve=True) if isinstance(v, DictConfig) else v
+            for k, v in logger_cfg.items()
+            if k not in children
+        }
+        return {"logger": OmegaConf.create(own), **children}
+    for key, value in logger_cfg.items():
+        if key not in children and key not in MLFLOW_SETTINGS:
+            raise ConfigError(
+                f"config logger.{key}: not a logger (a mapping with _target_); got {value!r}"
+            )
+    return children
+
+
+def logger_class(path: str, node: Any) -> type:
+    """The class a logger node builds, imported; a missing package is named."""
+    from hydra.utils import get_class
+
+    from motionnet_pl.schema import ConfigError
+
+    target = str(node.get("_target_", ""))
+    try:
+        return get_class(target)
+    except Exception as err:  # noqa: BLE001 - any import failure: name the node and the cause
+        cause = err.__cause__ or err
+        raise ConfigError(
+            f"config {path}._target_={target}: cannot be imported ({cause})"
+        ) from None
+
+
+def is_mlflow_logger_class(cls: type) -> bool:
+    from lightning.pytorch.loggers import MLFlowLogger
+
+    return isinstance(cls, type) and issubclass(cls, MLFlowLogger)
+
+
+def check_logger_config(logger_cfg: Any) -> None:
+    """Every logger node names an importable logger class (tensorboard installed, ...)."""
+    for name, node in logger_nodes(logger_cfg).items():
+        path = "logger" if name == "logger" else f"logger.{name}"
+        cls = logger_class(path, node)
+        if cls.__module__.endswith("tensorboard"):
+            _require_tensorboard(path)
+
+
+def _require_tensorboard(path: str) -> None:
+    import importlib.util
+
+    from motionnet_pl.schema import ConfigError
+
+    if not any(importlib.util.find_spec(m) for m in ("tensorboard", "tensorboardX")):
+        raise ConfigError(
+            f"config {path}: TensorBoard logging needs the tensorboard package "
+            "(pip install tensorboard, or the `tensorboard` extra)"
+        )
+
+
+def mlflow_logger_node(logger_cfg: Any) -> Any | None:
+    """The MLflow logger's node of the ``logger`` node, or None when it has none."""
+    for name, node in logger_nodes(logger_cfg).items():
+        if is_mlflow_logger_class(logger_class(name, node)):
+            return node
+    return None
+
+
+def resolve_tracking_uri(uri: str | None) -> str:
+    """``logger.tracking_uri``, or ``MLFLOW_TRACKING_URI`` when the config gives none."""
+    from motionnet_pl.schema import ConfigError
+
+    if uri:
+        return str(uri)
+    if os.environ.get(TRACKING_URI_ENV):
+        return os.environ[TRACKING_URI_ENV]
+    raise ConfigError(
+        f"config logger.tracking_uri=null and {TRACKING_URI_ENV} is not set: give a tracking "
+        "URI (e.g. sqlite:///runs/mlflow.db) or drop the MLflow logger (logger=csv, ~logger)"
+    )
+
+
+def _uri_source(uri: str) -> str:
+    """How a tracking URI was given, for error messages."""
+    if os.environ.get(TRACKING_URI_ENV) == uri:
+        return f"{TRACKING_URI_ENV}={uri!r} (environment)"
+    return f"logger.tracking_uri={uri!r}"
+
+
+def config_tags(tags: Any) -> dict[str, str]:
+    """The top-level ``tags`` list as MLflow tags: ``name`` -> ``name=true``,
+    ``name:value`` -> ``name=value``."""
+    from motionnet_pl.schema import ConfigError
+
+    if tags is None:
+        return {}
+    if isinstance(tags, str) or not all(isinstance(t, str | int | float) for t in tags):
+        raise ConfigError(f"config tags={tags!r}: expected a list of `name` or `name:value`")
+    out: dict[str, str] = {}
+    for tag in map(str, tags):
+        name, _, value = tag.partition(":")
+        if not name.strip():
+            raise ConfigError(f"config tags: {tag!r} has no name; expected `name` or `name:value`")
+        out[name.strip()] = value.strip() if value.strip() else "true"
+    return out
+
+
 def check_tracking_uri(uri: str, timeout: float = 5.0) -> None:
     """Fail before any training when the tracking store cannot be reached.
 
@@ -34,7 +165,7 @@ def check_tracking_uri(uri: str, timeout: float = 5.0) -> None:
                 return
         except (urllib.error.URLError, OSError) as err:
             raise TrackingError(
-                f"logger.tracking_uri={uri!r} cannot be reached ({err}); start the server "
+                f"{_uri_source(uri)} cannot be reached ({err}); start the server "
                 "(see README 'Experiment tracking') or point logger.tracking_uri elsewhere"
             ) from None
 
