@@ -120,9 +120,10 @@ def _resolved_logger(config: DictConfig) -> dict[str, Any] | None:
 
 
 def check_sweep(config: DictConfig) -> None:
-    """Before the parent run is opened: the launcher and sweeper import, and the sweep's
-    config (its values before the swept keys are set) passes ``validate_job_config``."""
-    from hydra.utils import get_class
+    """Before the parent run is opened (``utils.errors.check_before_start``): the launcher
+    and sweeper import, and the sweep's config (its values before the swept keys are set)
+    passes ``validate_job_config``."""
+    from hydra._internal.utils import _locate  # get_class, without its error log
 
     from motionnet_pl.schema import ConfigError
     from motionnet_pl.train import validate_job_config
@@ -131,13 +132,15 @@ def check_sweep(config: DictConfig) -> None:
     for group in ("launcher", "sweeper"):
         target = str(config.hydra[group].get("_target_", ""))
         try:
-            get_class(target)
+            cls = _locate(target)
         except Exception as err:  # noqa: BLE001 - any import failure: name the plugin
-            cause = err.__cause__ or err
+            cause = str(err.__cause__ or err).splitlines()[0]
             raise ConfigError(
                 f"hydra/{group}={choices.get(f'hydra/{group}')}: cannot import {target} "
                 f"({cause}); install its Hydra plugin"
             ) from None
+        if hasattr(cls, "check_config"):  # our Optuna sweeper: its search space
+            cls.check_config(config)
     validate_job_config(config, require_values=False)
 
 
@@ -204,7 +207,6 @@ class MLflowSweepCallback(HydraCallback):
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from mlflow.tracking import MlflowClient
 
-        check_sweep(config)  # a bad sweep opens no run
         logger = _resolved_logger(config)
         if logger is None:
             return

@@ -22,6 +22,7 @@ import torch
 from torch import nn
 
 from motionnet_pl.inference import fold_batchnorm
+from motionnet_pl.utils.errors import ArgumentParser, friendly_errors
 
 FORMATS = ("torchscript", "onnx")
 OUTPUT_NAMES = ("disp", "cls", "state")
@@ -173,7 +174,7 @@ def load_network(ckpt: str | None) -> nn.Module:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="motionnet-export", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="motionnet-export", description=__doc__.split("\n\n")[0])
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--ckpt", help="checkpoint: the authors' .pth or our Lightning .ckpt")
     src.add_argument("--random-init", action="store_true", help="random weights (a smoke test)")
@@ -185,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@friendly_errors
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     net = load_network(None if args.random_init else args.ckpt)

@@ -33,6 +33,7 @@ import numpy as np
 
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.inference import STAGES, StreamingPrediction, StreamingPredictor
+from motionnet_pl.utils.errors import ArgumentParser, friendly_errors
 from motionnet_pl.utils.malloc import keep_freed_memory
 
 
@@ -106,7 +107,7 @@ def save_predictions(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="motionnet-predict", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="motionnet-predict", description=__doc__.split("\n\n")[0])
     p.add_argument("--root", required=True, help="nuScenes-format dataset root")
     p.add_argument("--version", default=None, help="v1.0-* folder (default: auto)")
     p.add_argument("--scene", default=None, help="scene name (default: the first scene)")
@@ -130,13 +131,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@friendly_errors
 def main(argv: list[str] | None = None) -> int:
     from motionnet_pl.data.nuscenes import NuScenesReader
     from motionnet_pl.export import load_network
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.every < 1:
-        raise SystemExit(f"--every must be >= 1, got {args.every}")
+        parser.error(f"--every must be >= 1, got {args.every}")
     half = float(args.half_extent)
     grid = Grid(x_range=(-half, half), y_range=(-half, half))
     net = load_network(None if args.random_init else args.ckpt)

@@ -7,7 +7,6 @@ axis W, left) points left, so the image shows the cell ``(h, w)`` at row ``H - 1
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import sys
 from collections.abc import Mapping
@@ -25,6 +24,7 @@ from matplotlib.patches import Rectangle  # noqa: E402
 
 from motionnet_pl.data.classes import CLASS_NAMES  # noqa: E402
 from motionnet_pl.data.grid import Grid  # noqa: E402
+from motionnet_pl.utils.errors import ArgumentParser, friendly_errors  # noqa: E402
 
 # The paper's Figure 5: grey background, blue vehicle, red pedestrian, orange bicycle, green
 # others. RGB, 0..255; empty cells are white. One place for these colours.
@@ -306,9 +306,10 @@ def animate_scene(
     return out
 
 
+@friendly_errors
 def main(argv: list[str] | None = None) -> int:
     """`motionnet-vis`: animate one cached scene (ground truth, and a model's predictions)."""
-    p = argparse.ArgumentParser(prog="motionnet-vis", description=main.__doc__)
+    p = ArgumentParser(prog="motionnet-vis", description=main.__doc__)
     p.add_argument("--cache", required=True, help="a clip cache folder (motionnet-data preprocess)")
     p.add_argument("--out", required=True, help="output .gif (or .mp4 when ffmpeg exists)")
     p.add_argument("--split", default="test")

@@ -119,6 +119,33 @@ def check_keys_exist(config: DictConfig, dims: list[Dimension]) -> None:
             )
 
 
+def search_space(params: dict[str, str], arguments: list[str]) -> tuple[list[Dimension], list[str]]:
+    """(dimensions, fixed overrides) from ``hydra.sweeper.params`` and the command line."""
+    texts = [f"{k}={v}" for k, v in params.items()] + list(arguments)
+    overrides = OverridesParser.create().parse_overrides(texts)
+    dims: dict[str, Dimension] = {}
+    fixed: list[str] = []
+    for override in overrides:
+        if override.is_sweep_override():
+            dim = dimension(override)
+            dims[dim.key] = dim  # the command line wins over the config's params
+        else:
+            fixed.append(override.input_line)
+    if not dims:
+        raise SearchSpaceError("hydra.sweeper.params: no parameter to search")
+    return list(dims.values()), fixed
+
+
+def check_search(config: DictConfig, dims: list[Dimension]) -> None:
+    """The search can run: every searched key exists, ``optimized_metric`` is set."""
+    check_keys_exist(config, dims)
+    if config.get("optimized_metric", "") is None:
+        raise SearchSpaceError(
+            "optimized_metric=null: an Optuna search needs the result key to optimize "
+            "(e.g. optimized_metric=val/loss)"
+        )
+
+
 class OptunaSweeper(Sweeper):
     """Ask-and-tell Optuna study over Hydra jobs (see the module docstring)."""
 
@@ -149,6 +176,14 @@ class OptunaSweeper(Sweeper):
         self.launcher: Any = None
         self.hydra_context: Any = None
 
+    @staticmethod
+    def check_config(config: DictConfig) -> None:
+        """Refuse a search that cannot run, from the composed master config alone (called
+        before the sweep starts, where the app does: motionnet_pl.callbacks.check_sweep)."""
+        params = OmegaConf.to_container(config.hydra.sweeper.get("params") or {})
+        arguments = [str(o) for o in config.hydra.overrides.task]
+        check_search(config, search_space(params, arguments)[0])
+
     def setup(self, *, hydra_context: Any, task_function: Any, config: DictConfig) -> None:
         from hydra.core.plugins import Plugins
 
@@ -163,37 +198,18 @@ class OptunaSweeper(Sweeper):
 
         if self.sampler_cfg is None:
             return optuna.samplers.TPESampler()
+        if isinstance(self.sampler_cfg, optuna.samplers.BaseSampler):
+            return self.sampler_cfg  # Hydra instantiated it with the sweeper
         from hydra.utils import instantiate
 
         return instantiate(self.sampler_cfg)
-
-    def _search_space(self, arguments: list[str]) -> tuple[list[Dimension], list[str]]:
-        """(dimensions, fixed overrides) from ``params`` and the command line."""
-        texts = [f"{k}={v}" for k, v in self.params.items()] + list(arguments)
-        overrides = OverridesParser.create().parse_overrides(texts)
-        dims: dict[str, Dimension] = {}
-        fixed: list[str] = []
-        for override in overrides:
-            if override.is_sweep_override():
-                dim = dimension(override)
-                dims[dim.key] = dim  # the command line wins over the config's params
-            else:
-                fixed.append(override.input_line)
-        if not dims:
-            raise SearchSpaceError("hydra.sweeper.params: no parameter to search")
-        return list(dims.values()), fixed
 
     def sweep(self, arguments: list[str]) -> Any:
         import optuna
 
         assert self.config is not None and self.launcher is not None
-        dims, fixed = self._search_space(arguments)
-        check_keys_exist(self.config, dims)
-        if self.config.get("optimized_metric", "") is None:
-            raise SearchSpaceError(
-                "optimized_metric=null: an Optuna search needs the result key to optimize "
-                "(e.g. optimized_metric=val/loss)"
-            )
+        dims, fixed = search_space(self.params, arguments)
+        check_search(self.config, dims)
         # Compose one job of the search before any trial: a bad value fails here.
         first = [override_text(d.key, d.choices[0] if d.choices else d.low) for d in dims]
         self.validate_batch_is_legal([first + fixed])

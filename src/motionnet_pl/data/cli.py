@@ -7,10 +7,11 @@ import json
 import sys
 
 from motionnet_pl.data.grid import Grid
+from motionnet_pl.utils.errors import ArgumentParser
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="motionnet-data", description=__doc__)
+    p = ArgumentParser(prog="motionnet-data", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("synth", help="write a synthetic world in nuScenes format")

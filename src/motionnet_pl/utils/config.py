@@ -45,8 +45,23 @@ def flatten(cfg: DictConfig | Mapping | Any, prefix: str = "", sep: str = ".") -
 
 
 def missing_values(cfg: DictConfig) -> list[str]:
-    """Paths of the mandatory values (``???``) the config leaves unset (the hydra node aside)."""
-    return sorted(k for k in OmegaConf.missing_keys(cfg) if not str(k).startswith("hydra."))
+    """Paths of the mandatory values (``???``) the config leaves unset (the hydra node aside;
+    nothing is resolved)."""
+    found: list[str] = []
+
+    def walk(node: Any, path: str) -> None:
+        if isinstance(node, Mapping):
+            for key, value in node.items():
+                if not (path == "" and key == "hydra"):
+                    walk(value, f"{path}{key}.")
+        elif isinstance(node, list):
+            for i, value in enumerate(node):
+                walk(value, f"{path}{i}.")
+        elif node == "???":
+            found.append(path.rstrip("."))
+
+    walk(OmegaConf.to_container(cfg, resolve=False, throw_on_missing=False), "")
+    return sorted(found)
 
 
 # Groups first, in the order data flows through the platform; the remaining keys after them.

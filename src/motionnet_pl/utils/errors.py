@@ -63,7 +63,7 @@ def hydra_error_types() -> tuple[type[BaseException], ...]:
 def one_line(err: BaseException) -> str:
     """The error's message on one line (Hydra's and OmegaConf's span several)."""
     skip = ("full_key:", "object_type", "reference_type", "Set the environment variable")
-    lines = [ln.strip() for ln in str(err).splitlines()]
+    lines = [ln.strip() for ln in str(err).split("Config search path:")[0].splitlines()]
     kept = [ln for ln in lines if ln and not ln.startswith(skip)]
     return "; ".join(kept) or type(err).__name__
 
@@ -117,17 +117,49 @@ class ArgumentParser(argparse.ArgumentParser):
         fail(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
-def _validate_shown_config(config_name: str, argv: list[str]) -> None:
-    """Under ``--cfg``/``-c`` Hydra prints the config without running the job: compose it
-    here first and refuse a bad one as a run would."""
+def _compose_as_hydra(config_name: str, overrides: list[str]) -> Any:
+    """The config Hydra is about to run, composed as the master config of a multirun (sweep
+    overrides left for the sweeper; a run's config otherwise), set as the HydraConfig."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    from motionnet_pl.train import CONF_DIR
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = GlobalHydra.instance().hydra.compose_config(
+            config_name, overrides, run_mode=RunMode.MULTIRUN, with_log_configuration=False
+        )
+    HydraConfig.instance().set_config(cfg)
+    return cfg
+
+
+def check_before_start(config_name: str, argv: list[str]) -> None:
+    """What Hydra gives no hook for: refuse a bad config before anything is opened.
+
+    ``--cfg``/``-c`` prints the config without running the job: it is validated as a run
+    would. A multirun (``-m``, or a config setting ``hydra.mode=MULTIRUN``) is checked before
+    its MLflow parent run is opened (``callbacks.check_sweep``: launcher and sweeper import,
+    the config's non-swept values); Hydra's callbacks cannot stop a sweep themselves.
+    """
     from hydra._internal.utils import get_args_parser
+    from hydra.types import RunMode
 
     args, _ = get_args_parser().parse_known_args(argv)
-    if not args.cfg or args.help or args.hydra_help:
+    if args.help or args.hydra_help or args.info or args.shell_completion:
         return
-    from motionnet_pl.train import compose_config, validate_job_config
+    if args.config_path or args.config_dir:
+        return  # another config tree: Hydra composes it itself
+    from motionnet_pl.train import validate_job_config
 
-    validate_job_config(compose_config(args.config_name or config_name, *args.overrides))
+    cfg = _compose_as_hydra(args.config_name or config_name, list(args.overrides))
+    if args.multirun or cfg.hydra.mode == RunMode.MULTIRUN:
+        from motionnet_pl.callbacks import check_sweep
+
+        check_sweep(cfg)
+    elif args.cfg:
+        validate_job_config(cfg)
 
 
 def run_hydra_app(hydra_main: Callable[[], Any], config_name: str) -> Any:
@@ -138,7 +170,7 @@ def run_hydra_app(hydra_main: Callable[[], Any], config_name: str) -> Any:
         return hydra_main()
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises instead of printing and exiting 1
     try:
-        _validate_shown_config(config_name, sys.argv[1:])
+        check_before_start(config_name, sys.argv[1:])
         return hydra_main()
     except Exception as err:
         from motionnet_pl.callbacks import fail_open_sweeps

@@ -83,12 +83,15 @@ def is_mlflow_logger_class(cls: type) -> bool:
 
 
 def check_logger_config(logger_cfg: Any) -> None:
-    """Every logger node names an importable logger class (tensorboard installed, ...)."""
+    """Every logger node names an importable logger class (tensorboard installed, ...); the
+    MLflow logger has a tracking URI (its own or the environment's)."""
     for name, node in logger_nodes(logger_cfg).items():
         path = "logger" if name == "logger" else f"logger.{name}"
         cls = logger_class(path, node)
         if cls.__module__.endswith("tensorboard"):
             _require_tensorboard(path)
+        if is_mlflow_logger_class(cls):
+            resolve_tracking_uri(node.get("tracking_uri"))
 
 
 def _require_tensorboard(path: str) -> None:
