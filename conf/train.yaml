@@ -26,6 +26,7 @@ baseline_static: true    # add the Static Model row (zero motion) to the table
 optimized_metric: null   # a key of the results (e.g. test/err_fast_mean) returned to sweepers
 tags: []                 # MLflow tags of the run (each `name` or `name:value`), e.g. tags=[baseline,lr:high]
 print_config: true       # print the composed config as a tree at start
+log_mlflow_model: true   # log the network as an MLflow model (needs an MLflow logger)
 
 # Jitter suppression at inference (SPEC section 3).
 postprocess:

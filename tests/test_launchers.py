@@ -116,3 +116,47 @@ def test_joblib_sweep_runs_two_jobs_into_one_tracking_store(tmp_path):
     assert jobs == {"0", "1"}
     for job in ("0", "1"):
         assert (sweeps[0] / job / "checkpoints" / "last.ckpt").is_file()
+
+
+def test_a_launcher_that_cannot_launch_closes_the_sweeps_parent_run_failed(
+    tmp_path, monkeypatch, capsys
+):
+    """The parent run is opened when the multirun starts; a launcher that then fails (joblib
+    with n_jobs=0 here) must not leave it RUNNING: FAILED, with the error as tag."""
+    from mlflow.tracking import MlflowClient
+
+    from motionnet_pl import train
+
+    store = f"sqlite:///{tmp_path}/mlflow.db"
+    monkeypatch.setenv("MOTIONNET_HOME", str(tmp_path))
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "motionnet-train",
+            "-m",
+            "debug=smoke",
+            "hydra/launcher=local",
+            "hydra.launcher.n_jobs=0",
+            "seed=1,2",
+            f"logger.tracking_uri={store}",
+            "logger.experiment_name=broken",
+        ],
+    )
+    with pytest.raises(ValueError, match="n_jobs == 0"):
+        train.main()
+    client = MlflowClient(tracking_uri=store)
+    (parent,) = client.search_runs([client.get_experiment_by_name("broken").experiment_id])
+    assert parent.data.tags["sweep"] == "parent"
+    assert parent.info.status == "FAILED"
+    assert parent.data.tags["error"] == "ValueError: n_jobs == 0 in Parallel has no meaning"
+
+
+def test_a_launcher_without_its_plugin_is_refused_before_the_parent_run(no_cluster_env):
+    from motionnet_pl.callbacks import check_sweep
+    from motionnet_pl.schema import ConfigError
+
+    cfg = compose_train("hydra/launcher=ray_cluster")
+    with pytest.raises(ConfigError, match="hydra/launcher=ray_cluster: cannot import"):
+        check_sweep(cfg)
+    check_sweep(compose_train("hydra/launcher=local"))  # an installed one passes

@@ -4,8 +4,8 @@ number), and tells Optuna the value each job returned.
 
 Search space: ``hydra.sweeper.params`` (and sweep overrides on the command line) in Hydra's
 override grammar: ``choice(2, 4, 8)`` and ``range(1, 4)`` are categorical, ``interval(a, b)``
-is a float (an int when both ends are ints or with ``tag(int, ...)``), ``tag(log, interval(...))``
-samples on a log scale. Every key must exist in the config (``+key`` adds one) or name a config
+is a float (``tag(int, interval(a, b))`` an int; Hydra reads interval ends as floats),
+``tag(log, interval(...))`` samples on a log scale. Every key must exist in the config (``+key`` adds one) or name a config
 group; a missing key is refused before the first trial.
 
 When the study ends, ``<sweep dir>/optimization_results.yaml`` holds the best trial (number,
@@ -84,8 +84,7 @@ def dimension(override: Override) -> Dimension:
         return Dimension(key, "categorical", choices=list(override.sweep_iterator()))
     if isinstance(value, IntervalSweep):
         tags = set(value.tags or ())
-        both_int = isinstance(value.start, int) and isinstance(value.end, int)
-        kind = "int" if ("int" in tags or both_int) else "float"
+        kind = "int" if "int" in tags else "float"
         if not value.start < value.end:
             raise SearchSpaceError(f"hydra.sweeper.params.{key}: interval needs low < high")
         if "log" in tags and value.start <= 0:
@@ -107,7 +106,7 @@ def override_text(key: str, value: Any) -> str:
 
 def check_keys_exist(config: DictConfig, dims: list[Dimension]) -> None:
     """Refuse a searched key that is neither in the config nor a config group."""
-    choices = dict(config.hydra.runtime.choices) if "hydra" in config else {}
+    choices = dict(OmegaConf.select(config, "hydra.runtime.choices", default=None) or {})
     missing = object()
     for dim in dims:
         key = dim.key

@@ -78,8 +78,8 @@ def config_tree(cfg: DictConfig, resolve: bool = True) -> str:
     ...
     ```
     """
-    container = OmegaConf.to_container(cfg, resolve=resolve)
-    container.pop("hydra", None)
+    job = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+    container = OmegaConf.to_container(job, resolve=resolve)
     keys = [k for k in TREE_ORDER if k in container] + [k for k in container if k not in TREE_ORDER]
     lines = ["config"]
 

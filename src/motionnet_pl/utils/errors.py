@@ -113,6 +113,12 @@ class ArgumentParser(argparse.ArgumentParser):
         kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
         super().__init__(*args, **kwargs)
 
+    def _add_action(self, action: argparse.Action) -> argparse.Action:
+        # An option without help text still shows its default.
+        if action.help is None and action.option_strings and action.default is not None:
+            action.help = "(default: %(default)s)"
+        return super()._add_action(action)
+
     def error(self, message: str) -> NoReturn:
         fail(f"{self.prog}: {message} (see {self.prog} --help)")
 
@@ -136,10 +142,11 @@ def _compose_as_hydra(config_name: str, overrides: list[str]) -> Any:
 
 
 def check_before_start(config_name: str, argv: list[str]) -> None:
-    """What Hydra gives no hook for: refuse a bad config before anything is opened.
+    """What Hydra gives no hook for: refuse a bad config before anything is opened or written
+    (Hydra writes the job's folder, ``.hydra/`` and log before the task function starts).
 
-    ``--cfg``/``-c`` prints the config without running the job: it is validated as a run
-    would. A multirun (``-m``, or a config setting ``hydra.mode=MULTIRUN``) is checked before
+    A run, and ``--cfg``/``-c`` (which prints the config without running the job), are
+    validated as the job would be (``train.validate_job_config``). A multirun (``-m``, or a config setting ``hydra.mode=MULTIRUN``) is checked before
     its MLflow parent run is opened (``callbacks.check_sweep``: launcher and sweeper import,
     the config's non-swept values); Hydra's callbacks cannot stop a sweep themselves.
     """
@@ -151,15 +158,20 @@ def check_before_start(config_name: str, argv: list[str]) -> None:
         return
     if args.config_path or args.config_dir:
         return  # another config tree: Hydra composes it itself
+    from hydra.core.hydra_config import HydraConfig
+
     from motionnet_pl.train import validate_job_config
 
     cfg = _compose_as_hydra(args.config_name or config_name, list(args.overrides))
-    if args.multirun or cfg.hydra.mode == RunMode.MULTIRUN:
-        from motionnet_pl.callbacks import check_sweep
+    try:
+        if args.multirun or cfg.hydra.mode == RunMode.MULTIRUN:
+            from motionnet_pl.callbacks import check_sweep
 
-        check_sweep(cfg)
-    elif args.cfg:
-        validate_job_config(cfg)
+            check_sweep(cfg)
+        else:
+            validate_job_config(cfg)  # before Hydra creates the job's folder and log
+    finally:
+        HydraConfig.instance().cfg = None  # Hydra sets the job's own
 
 
 def run_hydra_app(hydra_main: Callable[[], Any], config_name: str) -> Any:
