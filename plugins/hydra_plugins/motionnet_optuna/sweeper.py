@@ -5,8 +5,8 @@ number), and tells Optuna the value each job returned.
 Search space: ``hydra.sweeper.params`` (and sweep overrides on the command line) in Hydra's
 override grammar: ``choice(2, 4, 8)`` and ``range(1, 4)`` are categorical, ``interval(a, b)``
 is a float (``tag(int, interval(a, b))`` an int; Hydra reads interval ends as floats),
-``tag(log, interval(...))`` samples on a log scale. Every key must exist in the config (``+key`` adds one) or name a config
-group; a missing key is refused before the first trial.
+``tag(log, interval(...))`` samples on a log scale. Every key must exist in the config
+(``+key`` adds one) or name a config group; a missing key is refused before the first trial.
 
 When the study ends, ``<sweep dir>/optimization_results.yaml`` holds the best trial (number,
 value, parameters) and every trial's value.
