@@ -147,8 +147,9 @@ def check_before_start(config_name: str, argv: list[str]) -> None:
 
     A run, and ``--cfg``/``-c`` (which prints the config without running the job), are
     validated as the job would be (``train.validate_job_config``). A multirun (``-m``, or a
-    config setting ``hydra.mode=MULTIRUN``) is checked before its MLflow parent run is opened (``callbacks.check_sweep``: launcher and sweeper import,
-    the config's non-swept values); Hydra's callbacks cannot stop a sweep themselves.
+    config setting ``hydra.mode=MULTIRUN``) is checked before its MLflow parent run is opened
+    (``callbacks.check_sweep``: launcher and sweeper import, the config's non-swept values);
+    Hydra's callbacks cannot stop a sweep themselves (it turns their errors into warnings).
     """
     from hydra._internal.utils import get_args_parser
     from hydra.types import RunMode
