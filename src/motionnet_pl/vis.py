@@ -306,9 +306,7 @@ def animate_scene(
     return out
 
 
-@friendly_errors
-def main(argv: list[str] | None = None) -> int:
-    """`motionnet-vis`: animate one cached scene (ground truth, and a model's predictions)."""
+def build_parser() -> argparse.ArgumentParser:
     p = ArgumentParser(prog="motionnet-vis", description=main.__doc__)
     p.add_argument("--cache", required=True, help="a clip cache folder (motionnet-data preprocess)")
     p.add_argument("--out", required=True, help="output .gif (or .mp4 when ffmpeg exists)")
@@ -317,7 +315,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ckpt", default=None, help="a Lightning or official checkpoint to predict")
     p.add_argument("--fps", type=float, default=2.0)
     p.add_argument("--limit", type=int, default=None, help="at most this many clips")
-    args = p.parse_args(argv)
+    return p
+
+
+@friendly_errors
+def main(argv: list[str] | None = None) -> int:
+    """`motionnet-vis`: animate one cached scene (ground truth, and a model's predictions)."""
+    args = build_parser().parse_args(argv)
     from motionnet_pl.utils.errors import user_error_types
 
     try:

@@ -179,7 +179,8 @@ class OptunaSweeper(Sweeper):
     def check_config(config: DictConfig) -> None:
         """Refuse a search that cannot run, from the composed master config alone (called
         before the sweep starts, where the app does: motionnet_pl.callbacks.check_sweep)."""
-        params = OmegaConf.to_container(config.hydra.sweeper.get("params") or {})
+        params = config.hydra.sweeper.get("params")
+        params = OmegaConf.to_container(params) if OmegaConf.is_config(params) else {}
         arguments = [str(o) for o in config.hydra.overrides.task]
         check_search(config, search_space(params, arguments)[0])
 
