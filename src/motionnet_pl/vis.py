@@ -306,7 +306,7 @@ def animate_scene(
     return out
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="motionnet-vis", description=main.__doc__)
     p.add_argument("--cache", required=True, help="a clip cache folder (motionnet-data preprocess)")
     p.add_argument("--out", required=True, help="output .gif (or .mp4 when ffmpeg exists)")
