@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 CONSTRAINTS ?= constraints-cpu.txt
 PIP_FLAGS := $(if $(CONSTRAINTS),-c $(CONSTRAINTS),)
 
-.PHONY: install test test-slow lint format bench train clean
+.PHONY: install test test-slow lint format bench train clean wheel
 
 install:
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -39,5 +39,9 @@ bench-perf:
 train:
 	$(BIN)/motionnet-train experiment=default
 
+# A wheel carrying the configs (conf/ becomes motionnet_pl/conf) in dist/.
+wheel:
+	$(BIN)/python -m pip wheel --no-deps --no-build-isolation -w dist .
+
 clean:
-	rm -rf runs data_cache outputs multirun .pytest_cache
+	rm -rf runs data_cache outputs multirun .pytest_cache build dist

@@ -120,6 +120,17 @@ def test_help_of_a_subcommand_and_vis_show_defaults(capsys):
     assert "(default: test)" in out  # vis --split
 
 
+def test_an_unreachable_store_from_the_environment_is_named_before_a_sweep_starts(
+    monkeypatch, capsys, tmp_path
+):
+    monkeypatch.setenv("MOTIONNET_HOME", str(tmp_path))
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://127.0.0.1:9")
+    code, err = run_main(monkeypatch, capsys, train.main, ["motionnet-train", "-m", "seed=1,2"])
+    assert code == 2
+    assert err.startswith("error: MLFLOW_TRACKING_URI='http://127.0.0.1:9' (environment) cannot")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_one_line_keeps_the_message_and_drops_hydras_extra_lines():
     err = ValueError(
         "Could not override 'a'.\nTo append use +a=1\n    full_key: a\n    object_type=dict"

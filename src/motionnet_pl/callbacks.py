@@ -121,8 +121,8 @@ def _resolved_logger(config: DictConfig) -> dict[str, Any] | None:
 
 def check_sweep(config: DictConfig) -> None:
     """Before the parent run is opened (``utils.errors.check_before_start``): the launcher
-    and sweeper import, and the sweep's config (its values before the swept keys are set)
-    passes ``validate_job_config``."""
+    and sweeper import, the sweep's config (its values before the swept keys are set)
+    passes ``validate_job_config``, and its MLflow store can be reached."""
     from hydra._internal.utils import _locate  # get_class, without its error log
 
     from motionnet_pl.schema import ConfigError
@@ -142,6 +142,9 @@ def check_sweep(config: DictConfig) -> None:
         if hasattr(cls, "check_config"):  # our Optuna sweeper: its search space
             cls.check_config(config)
     validate_job_config(config, require_values=False)
+    logger = _resolved_logger(config)
+    if logger is not None:
+        check_tracking_uri(logger["tracking_uri"])  # the parent run's store answers
 
 
 # Parent runs of multiruns still open in this process: fail_open_sweeps closes them on an error.
