@@ -122,12 +122,18 @@ def test_the_logged_model_loads_back_and_gives_the_networks_outputs(sweep):
     net = MotionNet(STPN(in_channels=13, num_frames=5), MotionNetHeads(in_channels=32)).eval()
     net.load_state_dict({k.removeprefix("net."): v for k, v in state.items()})
     bev = (torch.rand(1, 5, 13, 64, 64, generator=torch.Generator().manual_seed(0)) < 0.05).float()
-    previous = mlflow.get_tracking_uri()
+    # mlflow.set_tracking_uri also sets MLFLOW_TRACKING_URI, which the logger config reads:
+    # restore the environment as it was, so later apps started by the tests keep their store.
+    previous, env = mlflow.get_tracking_uri(), os.environ.get("MLFLOW_TRACKING_URI")
     mlflow.set_tracking_uri(f"sqlite:///{home}/runs/mlflow.db")
     try:
         loaded = mlflow.pytorch.load_model(f"runs:/{run_id}/model")
     finally:
         mlflow.set_tracking_uri(previous)
+        if env is None:
+            os.environ.pop("MLFLOW_TRACKING_URI", None)
+        else:
+            os.environ["MLFLOW_TRACKING_URI"] = env
     with torch.no_grad():
         expected = net(bev)
         got = PackedMotionNet.unpack(loaded(bev))
