@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from motionnet_pl import eval as eval_app
-from motionnet_pl import export, predict, train, vis
+from motionnet_pl import export, predict, report, train, vis
 from motionnet_pl.data import cli as data_cli
 from motionnet_pl.utils.errors import one_line
 
@@ -82,8 +82,20 @@ def test_hydra_apps_refuse_bad_input_in_one_line(monkeypatch, capsys, tmp_path, 
         (vis.main, ["--cache", "/nope", "--out", "x.gif"], "no cache at /nope"),
         (data_cli.main, ["info", "--cache", "/nope"], "no cache at /nope"),
         (data_cli.main, ["bogus"], "invalid choice: 'bogus'"),
+        (report.main, ["--out", "r"], "the following arguments are required: --tracking-uri"),
+        (report.main, ["--tracking-uri", "sqlite:///no.db", "--out", "r"], "--experiment NAME"),
     ],
-    ids=["export-ckpt", "export-args", "predict-root", "predict-every", "vis", "data", "data-cmd"],
+    ids=[
+        "export-ckpt",
+        "export-args",
+        "predict-root",
+        "predict-every",
+        "vis",
+        "data",
+        "data-cmd",
+        "report-args",
+        "report-which",
+    ],
 )
 def test_argparse_tools_refuse_bad_input_in_one_line(
     capsys, tmp_path, monkeypatch, main, argv, message
@@ -129,6 +141,14 @@ def test_an_unreachable_store_from_the_environment_is_named_before_a_sweep_start
     assert code == 2
     assert err.startswith("error: MLFLOW_TRACKING_URI='http://127.0.0.1:9' (environment) cannot")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_hydra_shell_completion_as_the_readme_shows_it(monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["motionnet-train", "-sc", "install=bash"])
+    train.main()
+    assert "complete -o nospace -o default -F hydra_bash_completion motionnet-train" in (
+        capsys.readouterr().out
+    )
 
 
 def test_one_line_keeps_the_message_and_drops_hydras_extra_lines():

@@ -8,7 +8,6 @@ name or its ``method_name`` tag), the paper's numbers are added below ours.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import re
@@ -324,7 +323,9 @@ def report_sweep(client: Any, parent_id: str, out_dir: str | Path, log: bool = T
 
 def main(argv: list[str] | None = None) -> int:
     """`motionnet-report`: the paper-style table of an MLflow sweep."""
-    p = argparse.ArgumentParser(prog="motionnet-report", description=main.__doc__)
+    from motionnet_pl.utils.errors import ArgumentParser  # one-line errors, defaults in --help
+
+    p = ArgumentParser(prog="motionnet-report", description=main.__doc__)
     p.add_argument("--tracking-uri", required=True, help="e.g. sqlite:///runs/mlflow.db")
     p.add_argument("--experiment", help="MLflow experiment; its newest sweep unless --parent")
     p.add_argument("--parent", help="the sweep's parent run id")
