@@ -85,10 +85,12 @@ def is_mlflow_logger_class(cls: type) -> bool:
 def check_logger_config(logger_cfg: Any) -> None:
     """Every logger node names an importable logger class (tensorboard installed, ...); the
     MLflow logger has a tracking URI (its own or the environment's)."""
+    from lightning.pytorch.loggers import TensorBoardLogger
+
     for name, node in logger_nodes(logger_cfg).items():
         path = "logger" if name == "logger" else f"logger.{name}"
         cls = logger_class(path, node)
-        if cls.__module__.endswith("tensorboard"):
+        if isinstance(cls, type) and issubclass(cls, TensorBoardLogger):
             _require_tensorboard(path)
         if is_mlflow_logger_class(cls):
             resolve_tracking_uri(node.get("tracking_uri"))
