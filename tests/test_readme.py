@@ -122,8 +122,8 @@ def check_other(args: list[str]) -> None:
 
 @pytest.fixture
 def readme_env(monkeypatch, tmp_path):
-    """Where the commands look for things: an empty home, the example backbone on the path,
-    the README's loss term importable as ``my_pkg.losses``."""
+    """Where the commands look for things: an empty home, the README's loss term importable
+    as ``my_pkg.losses``, no connection to the tracking servers the commands name."""
     monkeypatch.setenv("MOTIONNET_HOME", str(tmp_path))
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     monkeypatch.chdir(tmp_path)
@@ -133,6 +133,10 @@ def readme_env(monkeypatch, tmp_path):
     pkg.losses = mod
     monkeypatch.setitem(sys.modules, "my_pkg", pkg)
     monkeypatch.setitem(sys.modules, "my_pkg.losses", mod)
+    # Cluster commands name tracking servers that do not exist here: compose, do not connect.
+    import motionnet_pl.callbacks
+
+    monkeypatch.setattr(motionnet_pl.callbacks, "check_tracking_uri", lambda uri: None)
     return tmp_path
 
 
