@@ -201,7 +201,7 @@ def test_training_against_an_mlflow_server_on_loopback(sweep, tmp_path):
             f"logger.tracking_uri={uri}",
             "logger.artifact_location=null",  # the server's proxied artifact store
             "logger.experiment_name=served",
-            "+log_mlflow_model=false",
+            "log_mlflow_model=false",
             "callbacks.bev_figures.num_val=0",
         )
         assert proc.returncode == 0, proc.stderr[-3000:]
