@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from motionnet_pl.train import compose_config
 
-__all__ = ["compose_config", "compose_train"]
-
 
 def compose_train(*overrides: str):
     """The composed ``train`` config, set as the current HydraConfig (``compose_config``)."""

@@ -7,7 +7,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from motionnet_pl.schema import ConfigError
-from motionnet_pl.train import build_loggers, optimized_value, validate_job_config
+from motionnet_pl.train import build_loggers, compose_config, optimized_value, validate_job_config
 from motionnet_pl.utils.config import config_tree, missing_values
 from motionnet_pl.utils.tracking import (
     config_tags,
@@ -15,7 +15,7 @@ from motionnet_pl.utils.tracking import (
     mlflow_logger_node,
     resolve_tracking_uri,
 )
-from tests.helpers import compose_config, compose_train
+from tests.helpers import compose_train
 
 DEBUG = ("default", "fdr", "limit", "overfit", "profiler", "smoke")
 
