@@ -7,7 +7,6 @@ axis W, left) points left, so the image shows the cell ``(h, w)`` at row ``H - 1
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import sys
 from collections.abc import Mapping
@@ -25,6 +24,7 @@ from matplotlib.patches import Rectangle  # noqa: E402
 
 from motionnet_pl.data.classes import CLASS_NAMES  # noqa: E402
 from motionnet_pl.data.grid import Grid  # noqa: E402
+from motionnet_pl.utils.errors import ArgumentParser, friendly_errors  # noqa: E402
 
 # The paper's Figure 5: grey background, blue vehicle, red pedestrian, orange bicycle, green
 # others. RGB, 0..255; empty cells are white. One place for these colours.
@@ -306,9 +306,8 @@ def animate_scene(
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    """`motionnet-vis`: animate one cached scene (ground truth, and a model's predictions)."""
-    p = argparse.ArgumentParser(prog="motionnet-vis", description=main.__doc__)
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="motionnet-vis", description=main.__doc__)
     p.add_argument("--cache", required=True, help="a clip cache folder (motionnet-data preprocess)")
     p.add_argument("--out", required=True, help="output .gif (or .mp4 when ffmpeg exists)")
     p.add_argument("--split", default="test")
@@ -316,7 +315,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ckpt", default=None, help="a Lightning or official checkpoint to predict")
     p.add_argument("--fps", type=float, default=2.0)
     p.add_argument("--limit", type=int, default=None, help="at most this many clips")
-    args = p.parse_args(argv)
+    return p
+
+
+@friendly_errors
+def main(argv: list[str] | None = None) -> int:
+    """`motionnet-vis`: animate one cached scene (ground truth, and a model's predictions)."""
+    args = build_parser().parse_args(argv)
     from motionnet_pl.utils.errors import user_error_types
 
     try:
