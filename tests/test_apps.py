@@ -191,3 +191,30 @@ def test_an_unknown_test_checkpoint_is_refused_by_name():
 
     with pytest.raises(ConfigError, match="test_checkpoint.*one of last, best"):
         validate_config(compose_config("train", "test_checkpoint=first"))
+
+
+def test_train_false_tests_the_given_weights_in_a_new_run(home):
+    """``train=false ckpt_path=X``: X's weights are tested (the metrics equal the training
+    run's own test of X), as a new MLflow run tagged with X's run, which stays as it was."""
+    client, runs = mlflow_runs(home, "motionnet-smoke")
+    (trained,) = [r for r in runs if "train/loss" in r.data.metrics]
+    job = next((home / "runs" / "train").glob("*/checkpoints/last.ckpt")).parent
+    (best,) = job.glob("epoch*.ckpt")  # smoke: one epoch, the checkpoint its test used
+    before = client.get_run(trained.info.run_id).data
+    proc = run_app("motionnet-train", home, "experiment=smoke", "train=false", f"ckpt_path={best}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    _, after = mlflow_runs(home, "motionnet-smoke")
+    (new,) = [r for r in after if r.data.tags.get("source_run_id") == trained.info.run_id]
+    assert new.info.run_id != trained.info.run_id and new.info.status == "FINISHED"
+    keys = [k for k in before.metrics if k.startswith("test/") and "seconds" not in k]
+    assert len(keys) > 10
+    for key in keys:
+        assert new.data.metrics[key] == pytest.approx(before.metrics[key], rel=1e-5), key
+    again = client.get_run(trained.info.run_id).data
+    assert again.metrics == before.metrics and again.tags == before.tags
+    # The checkpoint carries the run's config as plain data.
+    from motionnet_pl.checkpoints import CONFIG_KEY
+
+    carried = torch.load(best, map_location="cpu", weights_only=True)[CONFIG_KEY]
+    assert carried["data"]["grid"]["x_range"] == [-8.0, 8.0]
+    assert carried["model"]["_target_"] == "motionnet_pl.models.motionnet.MotionNet"

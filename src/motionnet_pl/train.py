@@ -231,22 +231,37 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 
     validate_job_config(cfg)  # before any run is opened or file written
     print_config(cfg)
-    ckpt_path, run_id = resolve_resume(cfg)
+    if cfg.get("train", True):
+        ckpt_path, run_id = resolve_resume(cfg)
+        weights = source = None
+    else:
+        # Nothing to train: ckpt_path holds the weights to test, in a new run that names the
+        # run they came from (never written into that run).
+        ckpt_path = run_id = None
+        weights, source = resolve_resume(cfg)
     loggers, mlflow = build_loggers(cfg, run_id=run_id)
     try:
-        return fit_and_test(cfg, loggers, ckpt_path, resumed=run_id is not None)
+        if mlflow is not None and source:
+            mlflow.experiment.set_tag(mlflow.run_id, "source_run_id", source)
+        return fit_and_test(cfg, loggers, ckpt_path, resumed=run_id is not None, weights=weights)
     except Exception as err:
         record_failure(mlflow, err)
         raise
 
 
 def fit_and_test(
-    cfg: DictConfig, loggers: list[Any], ckpt_path: str | None = None, resumed: bool = False
+    cfg: DictConfig,
+    loggers: list[Any],
+    ckpt_path: str | None = None,
+    resumed: bool = False,
+    weights: str | None = None,
 ) -> dict[str, Any]:
-    """Instantiate data, module, callbacks and trainer; fit (from ``ckpt_path``); test; report.
+    """Instantiate data, module, callbacks and trainer; fit (resuming ``ckpt_path``); test;
+    report. ``weights``: a checkpoint loaded into the module first (``train=false``).
 
     Artifacts go to the MLflow logger of ``loggers`` (none without one)."""
-    from motionnet_pl.fault import ResumedRunLogger, checkpoint_dirs, write_run_id
+    from motionnet_pl.checkpoints import checkpoint_config, load_weights
+    from motionnet_pl.fault import ResumedRunLogger, checkpoint_dirs, current_job_key, write_run_id
     from motionnet_pl.utils.tracking import (
         log_artifact,
         log_config,
@@ -260,6 +275,9 @@ def fit_and_test(
 
     datamodule = instantiate(cfg.data)
     module = build_module(cfg)
+    module.run_config = checkpoint_config(cfg)  # written into every checkpoint
+    if weights:
+        load_weights(module, weights, cfg.get("checkpoint_format", "auto"))
     if module.needs_pair:
         datamodule.pairs = True  # the temporal consistency terms train on pairs
     logger = mlflow_logger(loggers)
@@ -268,7 +286,9 @@ def fit_and_test(
     # Under DDP every rank runs this function; files, artifacts and the table are rank 0's.
     if logger is not None and trainer.is_global_zero:
         log_config(ResumedRunLogger(logger) if resumed else logger, cfg, out_dir)
-        write_run_id(checkpoint_dirs(callbacks), logger.run_id)  # for a later ckpt_path=last
+    if trainer.is_global_zero:  # for a later ckpt_path=last of this same job
+        run_id = logger.run_id if logger is not None else None
+        write_run_id(checkpoint_dirs(callbacks), run_id, current_job_key(cfg))
 
     results: dict[str, Any] = {}
     if cfg.get("train", True):
