@@ -218,3 +218,21 @@ def test_train_false_tests_the_given_weights_in_a_new_run(home):
     carried = torch.load(best, map_location="cpu", weights_only=True)[CONFIG_KEY]
     assert carried["data"]["grid"]["x_range"] == [-8.0, 8.0]
     assert carried["model"]["_target_"] == "motionnet_pl.models.motionnet.MotionNet"
+
+
+def test_eval_of_a_checkpoint_alone_rebuilds_its_run(home):
+    """``motionnet-eval ckpt_path=X`` without ``experiment=smoke``: the smoke grid, world and
+    model come from X; another grid on the command line is refused by name."""
+    job = next((home / "runs" / "train").glob("*/checkpoints/last.ckpt")).parent
+    (best,) = job.glob("epoch*.ckpt")
+    proc = run_app("motionnet-eval", home, f"ckpt_path={best}", "logger.experiment_name=alone")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    client, (run,) = mlflow_runs(home, "alone")
+    assert run.data.params["data.grid.x_range"] == "[-8.0, 8.0]"
+    _, runs = mlflow_runs(home, "motionnet-smoke")
+    (trained,) = [r for r in runs if "train/loss" in r.data.metrics]
+    for key in ("test/err_static_mean", "test/oa", "test/mca"):
+        assert run.data.metrics[key] == pytest.approx(trained.data.metrics[key], rel=1e-5), key
+    bad = run_app("motionnet-eval", home, f"ckpt_path={best}", "data.grid.x_range=[-16,16]")
+    assert bad.returncode == 2 and "trained with data.grid=" in bad.stderr
+    assert bad.stderr.strip().count("\n") == 0, bad.stderr

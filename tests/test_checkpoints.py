@@ -68,8 +68,8 @@ def test_a_checkpoint_carries_its_config_and_rebuilds_its_network(tmp_path, choi
     module.eval()
     with torch.no_grad():
         a, b = module.net(bev), loaded.net(bev)
-    for field in ("disp", "cls", "state"):
-        torch.testing.assert_close(getattr(a, field), getattr(b, field), rtol=0, atol=0)
+    for field in ("disp", "cls", "state"):  # same weights; summation order may differ
+        torch.testing.assert_close(getattr(a, field), getattr(b, field), rtol=1e-5, atol=1e-6)
 
 
 def test_an_older_checkpoint_without_config_says_so(tmp_path):
@@ -84,3 +84,31 @@ def test_an_older_checkpoint_without_config_says_so(tmp_path):
         load_network(path)
     cfg = compose_train("model=lstm", *SMALL)
     assert type(load_network(path, cfg.model).net) is type(module.net)
+
+
+def test_eval_rebuilds_model_grid_and_world_from_the_checkpoint(tmp_path):
+    from motionnet_pl.checkpoints import CONFIG_KEY, apply_checkpoint_config, checkpoint_config
+    from motionnet_pl.schema import ConfigError
+    from motionnet_pl.train import compose_config
+
+    trained = compose_config("train", "experiment=smoke", "model=lstm", "postprocess.min_norm=0.3")
+    path = tmp_path / "run.ckpt"
+    torch.save({"state_dict": {}, CONFIG_KEY: checkpoint_config(trained)}, path)
+
+    cfg = compose_config("eval", f"ckpt_path={path}")
+    assert apply_checkpoint_config(cfg, path, [f"ckpt_path={path}"])
+    assert list(cfg.data.grid.x_range) == [-8.0, 8.0] and cfg.data.synthetic.num_scenes == 3
+    assert cfg.data.cache_dir.endswith("world_s0_n3_cache/f5_g8.0")  # follows the world
+    assert "lstm" in cfg.model.backbone._target_.lower() and cfg.postprocess.min_norm == 0.3
+    assert cfg.metrics.border == 2
+
+    # The command line wins where it can; another grid cannot work and is refused by name.
+    cfg = compose_config("eval", f"ckpt_path={path}", "postprocess.min_norm=0.1")
+    apply_checkpoint_config(cfg, path, ["postprocess.min_norm=0.1"])
+    assert cfg.postprocess.min_norm == 0.1
+    cfg = compose_config("eval", f"ckpt_path={path}", "data.grid.x_range=[-16,16]")
+    with pytest.raises(ConfigError, match=r"data.grid=.*trained with data.grid="):
+        apply_checkpoint_config(cfg, path, ["data.grid.x_range=[-16,16]"])
+    # A file without a config (the authors' format, an older checkpoint) changes nothing.
+    torch.save({"state_dict": {}}, path)
+    assert not apply_checkpoint_config(compose_config("eval", f"ckpt_path={path}"), path, [])

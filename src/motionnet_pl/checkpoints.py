@@ -28,6 +28,9 @@ DATA_KEYS = (
     "input_voxel_scale",
     "max_points",
 )
+# Also carried, so that an evaluation sees the run's world: the synthetic world's settings and
+# the scene split (the dataset root and cache folders follow from them or are machine paths).
+WORLD_KEYS = ("synthetic", "split")
 
 
 class CheckpointError(ValueError):
@@ -122,7 +125,7 @@ def checkpoint_config(cfg: Any) -> dict[str, Any]:
     data = cfg.get("data") or {}
     return {
         "model": plain(cfg.get("model")),
-        "data": {k: plain(data[k]) for k in DATA_KEYS if k in data},
+        "data": {k: plain(data[k]) for k in DATA_KEYS + WORLD_KEYS if k in data},
         "postprocess": plain(cfg.get("postprocess")),
         "metrics": plain(cfg.get("metrics")),
         "code_version": {"package": motionnet_pl.__version__, "git": git_commit()},
@@ -201,3 +204,42 @@ def _target_name(model_cfg: Any) -> str:
     backbone = model_cfg.get("backbone") if hasattr(model_cfg, "get") else None
     inner = backbone.get("_target_") if hasattr(backbone, "get") else None
     return f"{target}" + (f" with backbone {inner}" if inner else "")
+
+
+def apply_checkpoint_config(cfg: Any, path: str | Path, overrides: list[str]) -> bool:
+    """Set ``cfg``'s model, data settings, postprocess and metrics to those the checkpoint at
+    ``path`` carries (``checkpoint_config``), so that ``motionnet-eval ckpt_path=X`` tests X as
+    its run was built. What ``overrides`` (the command line) sets itself wins, except the data
+    settings the network was trained on (``DATA_KEYS``): another value there is refused by
+    name. Returns False (``cfg`` unchanged) for a file without a config (the authors' files,
+    older checkpoints).
+    """
+    from omegaconf import OmegaConf
+
+    from motionnet_pl.schema import ConfigError
+
+    obj = read_checkpoint(path)
+    carried = obj.get(CONFIG_KEY) if isinstance(obj, dict) else None
+    if not carried:
+        return False
+    given = {o.lstrip("+~").split("=", 1)[0] for o in overrides}
+
+    def overridden(key: str) -> bool:
+        return any(g == key or g.startswith(key + ".") or g.startswith(key + "/") for g in given)
+
+    for key, value in (carried.get("data") or {}).items():
+        if not overridden(f"data.{key}"):
+            cfg.data[key] = value
+            continue
+        asked = cfg.data.get(key)
+        asked = OmegaConf.to_container(asked, resolve=True) if OmegaConf.is_config(asked) else asked
+        if key in DATA_KEYS and asked != value:
+            raise ConfigError(
+                f"config data.{key}={asked}: the checkpoint {path} was trained with "
+                f"data.{key}={value}; leave it out to evaluate with the checkpoint's"
+            )
+    for group in ("model", "postprocess", "metrics"):
+        if carried.get(group) is None or overridden(group):
+            continue
+        cfg[group] = carried[group]
+    return True

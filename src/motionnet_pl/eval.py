@@ -28,9 +28,12 @@ register_resolvers()
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Load the checkpoint, test, print and log the table."""
     from motionnet_pl.callbacks import BEVFigureLogger
-    from motionnet_pl.checkpoints import load_weights
-    from motionnet_pl.utils.tracking import log_config, log_run_metadata
+    from motionnet_pl.checkpoints import apply_checkpoint_config, load_weights
+    from motionnet_pl.utils.tracking import job_overrides, log_config, log_run_metadata
 
+    # The checkpoint's own model, grid, frames, world and postprocess (the command line wins).
+    if cfg.get("checkpoint_format", "auto") != "official":
+        apply_checkpoint_config(cfg, cfg.ckpt_path, job_overrides())
     validate_job_config(cfg)  # before any run is opened or file written
     print_config(cfg)
     if cfg.get("seed") is not None:
