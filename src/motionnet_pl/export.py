@@ -143,34 +143,12 @@ def export(
 
 
 def load_network(ckpt: str | None) -> nn.Module:
-    """The release architecture with weights from ``ckpt`` (the authors' format or one of our
-    Lightning checkpoints, keys ``net.*``), or randomly initialised when ``ckpt`` is None."""
-    from motionnet_pl.models.official import build_official_architecture
+    """The network ``ckpt`` was trained with, its weights loaded (``checkpoints.load_network``:
+    any backbone of ours from the config the checkpoint carries, or the authors' files), or
+    the release's architecture randomly initialised when ``ckpt`` is None."""
+    from motionnet_pl.checkpoints import load_network as load
 
-    if ckpt is None:
-        return build_official_architecture().eval()
-    path = Path(ckpt)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint file not found: {path}")
-    obj = torch.load(path, map_location="cpu", weights_only=True)
-    if isinstance(obj, dict) and "model_state_dict" in obj:
-        from motionnet_pl.models.official import load_official_checkpoint
-
-        return load_official_checkpoint(path)
-    if not isinstance(obj, dict) or "state_dict" not in obj:
-        raise ValueError(
-            f"{path}: expected an official checkpoint ('model_state_dict') or a Lightning one "
-            "('state_dict')"
-        )
-    state = {k[len("net.") :]: v for k, v in obj["state_dict"].items() if k.startswith("net.")}
-    net = build_official_architecture()
-    missing, unexpected = net.load_state_dict(state, strict=False)
-    if missing or unexpected:
-        raise ValueError(
-            f"{path}: not the release architecture: missing {missing[:5]}, "
-            f"unexpected {unexpected[:5]}"
-        )
-    return net.eval()
+    return load(ckpt).net
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -116,7 +116,12 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--random-init", action="store_true", help="random weights (a smoke test)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--max-sweeps", type=int, default=None)
-    p.add_argument("--half-extent", type=float, default=32.0, help="crop half side, metres")
+    p.add_argument(
+        "--half-extent",
+        type=float,
+        default=None,
+        help="crop half side, metres (default: the checkpoint's grid, else 32)",
+    )
     p.add_argument("--precision", choices=("fp32", "bf16"), default="bf16")
     p.add_argument("--no-compile", action="store_true", help="skip torch.compile")
     p.add_argument("--every", type=int, default=1, help="draw every n-th sweep into the GIF")
@@ -133,16 +138,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 @friendly_errors
 def main(argv: list[str] | None = None) -> int:
+    from motionnet_pl.checkpoints import load_network
     from motionnet_pl.data.nuscenes import NuScenesReader
-    from motionnet_pl.export import load_network
 
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.every < 1:
         parser.error(f"--every must be >= 1, got {args.every}")
-    half = float(args.half_extent)
-    grid = Grid(x_range=(-half, half), y_range=(-half, half))
-    net = load_network(None if args.random_init else args.ckpt)
+    loaded = load_network(None if args.random_init else args.ckpt)
+    net = loaded.net
+    carried = ((loaded.config or {}).get("data") or {}).get("grid")
+    if args.half_extent is not None:
+        half = float(args.half_extent)
+        grid = Grid(x_range=(-half, half), y_range=(-half, half))
+    elif carried:
+        grid = Grid(**{k: v for k, v in carried.items() if not k.startswith("_")})
+    else:
+        grid = Grid()
     if not args.release_memory:
         # The same buffers every sweep: keep them instead of page-faulting them in again.
         keep_freed_memory()

@@ -212,21 +212,21 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
 
 
 # --------------------------------------------------------------------------- scene animations
-def _load_net(ckpt: str | None, grid: Grid, num_frames: int):
-    """A MotionNet with the weights of a Lightning checkpoint or the authors' release, or None."""
+def _load_net(ckpt: str | None):
+    """A module predicting with the network of ``ckpt`` (``checkpoints.load_network``) and the
+    jitter suppression it carries, or None."""
     if ckpt is None:
         return None
     import torch
 
-    from motionnet_pl.checkpoints import load_weights
-    from motionnet_pl.models.heads import MotionNetHeads
-    from motionnet_pl.models.motionnet import MotionNet
-    from motionnet_pl.models.stpn import STPN
+    from motionnet_pl.checkpoints import load_network
     from motionnet_pl.module import MotionNetModule
 
-    net = MotionNet(STPN(in_channels=grid.Z, num_frames=num_frames), MotionNetHeads(in_channels=32))
-    module = MotionNetModule(net, losses=[_NoLoss()], optimizer=torch.optim.Adam)
-    load_weights(module, ckpt)
+    loaded = load_network(ckpt)
+    postprocess = (loaded.config or {}).get("postprocess")
+    module = MotionNetModule(
+        loaded.net, losses=[_NoLoss()], optimizer=torch.optim.Adam, postprocess=postprocess
+    )
     return module.eval()
 
 
@@ -277,7 +277,7 @@ def animate_scene(
     if not indices:
         raise ValueError(f"{cache_dir}: no clips of scene {scene!r} in {split}; have {scenes}")
     indices = indices[:limit] if limit else indices
-    module = _load_net(ckpt, grid, int(manifest["config"]["num_frames"]))
+    module = _load_net(ckpt)
 
     fig = plt.figure(figsize=(8.0 if module else 4.0, 4.0), dpi=dpi)
     writer = (
