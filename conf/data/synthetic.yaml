@@ -6,6 +6,12 @@ synthetic:
   num_scenes: 12
   seed: 0
   duration_s: 20.0
+  # What the world looks like (motionnet_pl.data.synth.config.WorldConfig). A world is written
+  # once per data.root: change data.root too when changing these.
+  world:
+    annotation_jitter: true   # hand-label noise of the boxes (false: the true boxes)
+    class_mix: {}             # category -> frequency multiplier, e.g. {vehicle.bicycle: 3.0}
+    max_slope: 0.04           # steepest slope of each ground wave
 grid:
   _target_: motionnet_pl.data.grid.Grid
   x_range: [-32.0, 32.0]

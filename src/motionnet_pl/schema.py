@@ -57,6 +57,8 @@ class SyntheticSchema:
     seed: int = 0
     duration_s: float = _f(20.0, gt=0)
     workers: int = _f(1, ge=1)
+    # synth.config.WorldConfig as a dict; its keys, categories and weights are checked there.
+    world: dict[str, Any] | None = None
 
 
 @dataclass

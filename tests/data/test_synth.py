@@ -30,7 +30,9 @@ def _tables(root: Path) -> dict[str, list[dict]]:
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
     root = tmp_path_factory.mktemp("synth")
-    summary = generate_dataset(root, 1, seed=0, duration_s=2.0, progress=False)
+    # The true boxes (no labelling noise), so that box geometry can be checked exactly.
+    summary = generate_dataset(root, 1, seed=0, duration_s=2.0, progress=False,
+                               world={"annotation_jitter": False})  # fmt: skip
     print(
         f"\nsynth benchmark: 1 scene of 2 s, {summary['sweeps']} sweeps, "
         f"{summary['annotations']} annotations in {summary['seconds']:.2f} s"
@@ -164,7 +166,8 @@ def test_annotation_chains_classes_and_counts(world):
         assert abs(np.linalg.norm(a["rotation"]) - 1.0) < 1e-9
         assert a["num_lidar_pts"] >= 0 and a["num_radar_pts"] == 0
     per_key = np.bincount([list(sample).index(a["sample_token"]) for a in ann.values()])
-    assert len(per_key) == 5 and np.all((per_key >= 20) & (per_key <= 50)), per_key
+    # nuScenes: about 35 per keyframe on average, busy keyframes well over 50.
+    assert len(per_key) == 5 and np.all((per_key >= 20) & (per_key <= 65)), per_key
     inst_cat = {i["token"]: names[i["category_token"]] for i in t["instance"]}
     cats = [inst_cat[a["instance_token"]] for a in ann.values()]
     cars = sum(c == "vehicle.car" for c in cats)
@@ -177,9 +180,19 @@ def test_lidar_points_lie_in_the_annotated_boxes(world):
     ego = {e["token"]: e for e in t["ego_pose"]}
     cal = {c["token"]: c for c in t["calibrated_sensor"]}
     key_sd = {sd["sample_token"]: sd for sd in t["sample_data"] if sd["is_key_frame"]}
+    by_sample: dict[str, list[dict]] = {}
+    for a in t["sample_annotation"]:
+        by_sample.setdefault(a["sample_token"], []).append(a)
+
+    def overlaps(a):  # boxes that may share returns (a group crossing through walkers)
+        reach = np.hypot(*a["size"][:2]) / 2
+        return any(b is not a and np.hypot(*np.subtract(a["translation"][:2],
+                   b["translation"][:2])) < reach + np.hypot(*b["size"][:2]) / 2
+                   for b in by_sample[a["sample_token"]])  # fmt: skip
+
     checked = 0
     for a in t["sample_annotation"]:
-        if a["num_lidar_pts"] < 10:
+        if a["num_lidar_pts"] < 10 or overlaps(a):
             continue
         sd = key_sd[a["sample_token"]]
         c, e = cal[sd["calibrated_sensor_token"]], ego[sd["ego_pose_token"]]
@@ -309,3 +322,158 @@ def test_split_names_by_fractions():
 def test_bad_arguments_are_refused_by_name(tmp_path, kwargs, word):
     with pytest.raises(ValueError, match=word):
         generate_dataset(tmp_path, progress=False, **kwargs)
+
+
+# --- terrain, labelling noise, behaviour, class mix -------------------------------------------
+
+
+def _straight_road(length: float = 200.0):
+    from motionnet_pl.data.synth.world import Road
+
+    s = np.arange(-length, length + 0.5, 0.5)
+    return Road(s, s.copy(), np.zeros_like(s), np.zeros_like(s), intersections=[(50.0, 1)])
+
+
+def test_street_profile_crown_kerb_sidewalk_ramp_and_opening_by_hand():
+    from motionnet_pl.data.synth.terrain import StreetProfile
+
+    p = StreetProfile(crown=0.02, kerb_d=9.8, kerb_height=0.15, sidewalk_rise=0.015,
+                      sidewalk_end=13.8, yard_rise=0.5, yard_start=15.0, yard_ramp=3.0)  # fmt: skip
+    s = np.zeros(6)
+    d = np.array([0.0, -5.0, 9.7, 10.8, 16.5, -30.0])
+    gutter = -0.02 * 9.8
+    expected = [0.0, -0.1, -0.02 * 9.7, gutter + 0.15 + 0.015, gutter + 0.15 + 0.015 * 6.7 + 0.25,
+                gutter + 0.15 + 0.015 * 13.8 + 0.5]  # fmt: skip
+    np.testing.assert_allclose(p.height(s, d, np.zeros((0, 2)), []), expected, atol=1e-12)
+    # A driveway at s = 0 on the left sinks the kerb there, not on the right or 5 m on.
+    ramps = np.array([[0.0, 1.0]])
+    h = p.height(np.array([0.0, 0.0, 5.0]), np.array([10.8, -10.8, 10.8]), ramps, [])
+    np.testing.assert_allclose(h, [gutter + 0.015, gutter + 0.165, gutter + 0.165], atol=1e-12)
+    # In a side-street opening on the left the road surface goes on at gutter level.
+    h = p.height(np.array([50.0, 50.0]), np.array([12.0, -12.0]), np.zeros((0, 2)),
+                 [(50.0, 1, 8.0)])  # fmt: skip
+    np.testing.assert_allclose(h, [gutter, gutter + 0.15 + 0.015 * 2.2], atol=1e-12)
+
+
+def test_terrain_raster_follows_the_street_profile_of_a_straight_road():
+    from motionnet_pl.data.synth.terrain import make_terrain
+
+    road = _straight_road()
+    t = make_terrain(np.random.default_rng(0), road, 16.0, 9.8, 13.8, max_slope=0.0)
+    assert 0.015 <= t.street.crown <= 0.03 and 0.10 <= t.street.kerb_height <= 0.20
+    # On this road x = s and y = d; cell centres lie on multiples of 0.25 m from x0, y0.
+    x = t.x0 + 0.25 * np.array([800, 800, 800, 800, 801])
+    y = t.y0 + 0.25 * np.round((np.array([0.0, -5.0, -12.0, -30.0, 12.0]) - t.y0) / 0.25)
+    want = t.street.height(x, y, t.ramps, [(50.0, 1, 8.0)])
+    np.testing.assert_allclose(t.height(x, y), want, atol=1e-6)
+    assert want[0] == 0.0 and want[3] > want[2]  # crown at the centre, yards above the walk
+    # Between two cell centres the height is their mean (bilinear, continuous).
+    mid = t.height(x[:1] + 0.125, y[2:3])[0]
+    assert mid == pytest.approx(np.mean(t.height(x[[0, 4]], y[[2, 2]])), abs=1e-6)
+
+
+def test_ground_under_the_sensor_varies_and_sweeps_reach_below_a_flat_road(world):
+    root, _, t = world
+    poses = np.array([e["translation"] for e in t["ego_pose"]])
+    assert np.ptp(poses[:, 2]) > 0.01  # the ego drives over rolling ground
+    keys = [sd for sd in t["sample_data"] if sd["is_key_frame"]]
+    lowest = min(float(_load(root, sd)[:, 2].min()) for sd in keys)
+    assert lowest < -2.3  # ground falling away from the car (a flat road stops at -1.84 m)
+
+
+def test_jitter_boxes_noise_is_centimetres_and_sizes_stay_per_instance():
+    from motionnet_pl.data.geometry import yaw_to_quat
+    from motionnet_pl.data.synth.config import AnnotationJitter
+    from motionnet_pl.data.synth.writer import jitter_boxes
+
+    n = 4000
+    yaw = np.full(n, 0.3)
+    boxes = np.tile(np.r_[10.0, 5.0, 1.0, 2.0, 4.5, 1.6, yaw_to_quat(0.3)], (n, 1))
+    jit = AnnotationJitter(xy=0.04, z=0.02, yaw=0.4, size=0.005, instance_size=0.02)
+    out = jitter_boxes(np.random.default_rng(0), boxes, yaw, jit)
+    assert np.std(out[:, 0]) == pytest.approx(0.04, rel=0.1)
+    assert np.std(out[:, 2]) == pytest.approx(0.02, rel=0.1)
+    out_yaw = 2 * np.arctan2(out[:, 9], out[:, 6])
+    assert np.degrees(np.std(out_yaw)) == pytest.approx(0.4, rel=0.1)
+    # One labeller size per track (within 0.5 % per keyframe): relative spread ~0.005.
+    assert np.std(out[:, 4] / np.mean(out[:, 4])) == pytest.approx(0.005, rel=0.15)
+    off = jitter_boxes(np.random.default_rng(0), boxes, yaw, AnnotationJitter(enabled=False))
+    assert np.array_equal(off, boxes)
+
+
+def test_annotation_jitter_switch_gives_zero_steps_only_when_off(tmp_path):
+    from motionnet_pl.data.stats import annotation_stats
+
+    shares = {}
+    for jitter in (True, False):
+        root = tmp_path / str(jitter)
+        generate_dataset(root, 1, seed=2, duration_s=1.0, progress=False,
+                         world={"annotation_jitter": jitter})  # fmt: skip
+        from motionnet_pl.data.nuscenes import NuScenesReader
+
+        shares[jitter] = annotation_stats(NuScenesReader(root))
+    assert shares[True]["zero_step_share"] == 0.0
+    assert shares[True]["constant_size_share"] == 0.0
+    # Without jitter, parked cars, cones and standing people do not move at all.
+    assert shares[False]["zero_step_share"] > 0.3
+    assert shares[False]["constant_size_share"] == 1.0
+
+
+def test_speed_profile_stops_creeps_and_starts_again():
+    from motionnet_pl.data.synth.world import DT, speed_profile
+
+    v = speed_profile(np.random.default_rng(5), 4000, (6.0, 10.0), p_stop=1.0, p_creep=1.0)
+    assert v.min() >= 0 and v.max() <= 10.0 + 1e-9
+    creeping = (v > 0.25) & (v < 1.25)
+    assert creeping.sum() * DT > 10.0  # creeping up queues for more than 10 s in 200 s
+    assert (v == 0).sum() * DT > 5.0  # and standing
+    assert (v > 6.0).sum() * DT > 15.0  # and driving again
+    assert np.all(np.abs(np.diff(v)) <= 2.5 * DT + 1e-9)  # no jumps beyond the braking rate
+
+
+def _scene_categories(world_cfg, seed=0):
+    from motionnet_pl.data.synth.config import WorldConfig
+    from motionnet_pl.data.synth.world import simulate_scene
+
+    scene = simulate_scene(np.random.default_rng(seed), 10.0, WorldConfig.from_dict(world_cfg))
+    return scene, scene.agents.category
+
+
+def test_scenes_hold_crossing_pedestrians_moving_others_and_cyclists():
+    from motionnet_pl.data.classes import OTHERS, category_to_class
+
+    counts = {"crossing": 0, "moving_others": 0, "cyclists": 0}
+    for seed in range(3):
+        scene, cats = _scene_categories(None, seed)
+        a = scene.agents
+        moved = np.hypot(a.x[:, -1] - a.x[:, 0], a.y[:, -1] - a.y[:, 0])
+        for i, c in enumerate(cats):
+            if category_to_class(c) == OTHERS and moved[i] > 5.0:
+                counts["moving_others"] += 1
+            if c == "vehicle.bicycle" and moved[i] > 5.0:
+                counts["cyclists"] += 1
+        counts["crossing"] += int(scene.meta.get("crossing", 0))
+    assert all(v > 0 for v in counts.values()), counts
+
+
+def test_class_mix_raises_and_removes_categories():
+    _, base = _scene_categories(None)
+    _, more = _scene_categories({"class_mix": {"vehicle.bicycle": 4.0}})
+    _, none = _scene_categories({"class_mix": {"vehicle.bicycle": 0.0}})
+    assert more.count("vehicle.bicycle") > 2 * max(base.count("vehicle.bicycle"), 1)
+    assert none.count("vehicle.bicycle") == 0
+
+
+@pytest.mark.parametrize(
+    "world, word",
+    [
+        ({"class_mix": {"vehicle.spaceship": 1.0}}, "vehicle.spaceship"),
+        ({"class_mix": {"vehicle.bicycle": -1.0}}, "vehicle.bicycle"),
+        ({"colour": "red"}, "colour"),
+        ({"annotation_jitter": {"xy_cm": 3}}, "xy_cm"),
+    ],
+)
+def test_bad_world_settings_are_refused_by_name_before_anything_is_written(tmp_path, world, word):
+    with pytest.raises(ValueError, match=word):
+        generate_dataset(tmp_path / "w", 1, duration_s=0.5, progress=False, world=world)
+    assert not (tmp_path / "w").exists()

@@ -63,6 +63,19 @@ def _parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("info", help="print the counts and skipped items of a cache")
     i.add_argument("--cache", required=True, help="cache directory")
+
+    st = sub.add_parser("stats", help="print the realism statistics of a nuScenes-format root")
+    st.add_argument("root", help="nuScenes-format dataset root")
+    st.add_argument("--version", default=None, help="v1.0-* folder (default: picked)")
+    st.add_argument(
+        "--reference", default=None, help="a .pcd.bin sweep measured alongside (the real one)"
+    )
+    st.add_argument("--max-sweeps", type=int, default=200, help="keyframe sweeps read, spread")
+    st.add_argument("--no-static-model", action="store_true", help="skip the test clips")
+    st.add_argument("--cache", default=None, help="cache folder for the test clips (kept)")
+    st.add_argument("--max-test-scenes", type=int, default=None)
+    st.add_argument("--workers", type=int, default=1)
+    st.add_argument("--json", default=None, help="also write the figures to this JSON file")
     return p
 
 
@@ -125,11 +138,32 @@ def _info(args) -> None:
         print(f"  {s['item']}: {s['reason']}")
 
 
+def _stats(args) -> None:
+    from motionnet_pl.data import cache
+    from motionnet_pl.data.stats import dataset_stats, format_stats, reference_sweep_stats
+
+    stats = dataset_stats(
+        args.root,
+        version=args.version,
+        max_sweeps=args.max_sweeps,
+        static_model=not args.no_static_model,
+        cache_dir=args.cache,
+        max_test_scenes=args.max_test_scenes,
+        workers=args.workers,
+    )
+    reference = reference_sweep_stats(args.reference) if args.reference else None
+    print(format_stats(stats, reference))
+    if args.json:
+        cache.write_json(args.json, {"stats": stats, "reference": reference})
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (2 with a one-line message on bad input)."""
     args = _parser().parse_args(argv)
     try:
-        {"synth": _synth, "preprocess": _preprocess, "info": _info}[args.command](args)
+        {"synth": _synth, "preprocess": _preprocess, "info": _info, "stats": _stats}[args.command](
+            args
+        )
     except (ValueError, OSError, KeyError) as e:
         print(f"motionnet-data {args.command}: error: {e}", file=sys.stderr)
         return 2

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motionnet_pl.data.synth.world import CIRCLE, M_GROUND, M_ROOF, GroundField, Scene
+from motionnet_pl.data.synth.terrain import Terrain
+from motionnet_pl.data.synth.world import CIRCLE, M_GROUND, M_ROOF, Scene
 
 # Mean intensity (0..255) per material (world.M_*): road dark, retro-reflectors bright.
 MATERIAL_INTENSITY = np.array([8.0, 28.0, 15.0, 35.0, 32.0, 18.0, 120.0, 25.0, 25.0, 22.0])
@@ -57,7 +58,9 @@ class Prisms:
 
     ``kind`` 0 = rectangle (centre ``cx, cy``, heading ``yaw``, half-sizes ``hx`` along the
     heading, ``hy`` across), 1 = circle of radius ``hx``; ``zb``, ``zt`` bottom and top (global z);
-    ``material`` world.M_*; ``owner`` the agent index, or STATIC.
+    ``material`` world.M_*; ``owner`` the agent index, or STATIC; ``porosity`` the mean depth
+    (m, exponential) a beam goes into the prism before it returns, 0 for a solid surface; a beam
+    whose depth would take it out of the prism passes through (foliage).
     """
 
     kind: np.ndarray
@@ -70,6 +73,7 @@ class Prisms:
     zt: np.ndarray
     material: np.ndarray
     owner: np.ndarray
+    porosity: np.ndarray
 
     @staticmethod
     def concat(parts: list[Prisms]) -> Prisms:
@@ -90,11 +94,14 @@ class Sweep:
     unoccluded: np.ndarray
 
 
-def _ground_range(spec, origin, zs, angles, tan_e, ground: GroundField, iters: int = 10):
-    """Horizontal range [A, R] (inf: none within range) where downward beams meet the ground.
+def _ground_range(spec, origin, zs, angles, tan_e, ground: Terrain, iters: int = 6,
+                  coarse: int = 12):  # fmt: skip
+    """Horizontal range [A, R] (inf: none within range) where downward beams first meet the
+    ground.
 
-    Bisection on the beam's height above the ground, then one linear (regula falsi) step in the
-    last bracket: ``max_range / 2**iters`` wide, so the step's error is millimetres.
+    The beam's height above the ground is sampled at ``coarse`` ranges (denser near the
+    sensor) to bracket its first crossing (a kerb or a crest may hide ground farther on), then
+    bisected ``iters`` times and finished with one linear (regula falsi) step.
     """
     a = len(angles)
     t_max = spec.max_range * np.cos(np.arctan(tan_e))  # [R]
@@ -103,10 +110,16 @@ def _ground_range(spec, origin, zs, angles, tan_e, ground: GroundField, iters: i
     def height_above(t):  # beam height above the ground at horizontal range t
         return zs + t * tan_e - ground.height(origin[0] + t * ux, origin[1] + t * uy)
 
-    lo = np.zeros((a, len(tan_e)))
-    hi = np.broadcast_to(t_max, lo.shape).copy()
-    f_lo, f_hi = height_above(lo), height_above(hi)
-    reach = f_hi <= 0
+    frac = (np.arange(coarse + 1) / coarse) ** 2
+    samples = np.stack([height_above(np.broadcast_to(f * t_max, (a, len(tan_e))))
+                        for f in frac])  # fmt: skip
+    below = samples[1:] <= 0  # [coarse, A, R]
+    reach = below.any(axis=0)
+    first = np.argmax(below, axis=0)  # bracket [frac[first], frac[first + 1]] x t_max
+    lo = frac[first] * t_max
+    hi = frac[first + 1] * t_max
+    f_lo = np.take_along_axis(samples, first[None], axis=0)[0]
+    f_hi = np.take_along_axis(samples, first[None] + 1, axis=0)[0]
     for _ in range(iters):
         mid = 0.5 * (lo + hi)
         f_mid = height_above(mid)
@@ -166,7 +179,7 @@ def cast_sweep(
     sensor_xyz: np.ndarray,
     sensor_yaw: float,
     prisms: Prisms,
-    ground: GroundField,
+    ground: Terrain,
     rng: np.random.Generator,
 ) -> Sweep:
     """Cast one sweep from a sensor at global ``sensor_xyz`` [3] with heading ``sensor_yaw``.
@@ -204,6 +217,13 @@ def cast_sweep(
     valid = t_hit <= t_lim
     pi, ri = np.nonzero(valid)
     cand_t = t_hit[pi, ri]
+    porous = prisms.porosity[obj[pi]] > 0
+    if porous.any():
+        # Foliage: the beam returns somewhere inside, or goes through and on.
+        depth = rng.exponential(1.0, int(porous.sum())) * prisms.porosity[obj[pi[porous]]]
+        cand_t[porous] += depth
+        keep = cand_t <= t_lim[pi, ri]
+        pi, ri, cand_t = pi[keep], ri[keep], cand_t[keep]
     cand_ray = az[pi] * n_r + ri
     cand_obj = obj[pi]
     flat_best = best.reshape(-1)
@@ -258,6 +278,7 @@ def static_prisms(scene: Scene) -> Prisms:
     return Prisms(
         kind=st.kind, cx=st.cx, cy=st.cy, yaw=st.yaw, hx=st.hx, hy=st.hy, zb=g + st.z0,
         zt=g + st.z1, material=st.material, owner=np.full(n, STATIC, dtype=np.int64),
+        porosity=st.porosity,
     )  # fmt: skip
 
 
@@ -272,4 +293,5 @@ def agent_prisms(scene: Scene, k: int) -> Prisms:
     return Prisms(
         kind=a.shape, cx=x, cy=y, yaw=a.yaw[:, k], hx=hx, hy=w / 2 - a.shrink, zb=g + a.lift,
         zt=g + h - a.shrink, material=a.material, owner=np.arange(len(x), dtype=np.int64),
+        porosity=np.zeros(len(x)),
     )  # fmt: skip

@@ -18,6 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from motionnet_pl.data.synth.config import WorldConfig
+from motionnet_pl.data.synth.terrain import Terrain, make_terrain
+
 DT = 0.05  # s between sweeps (20 Hz)
 SWEEPS_PER_KEYFRAME = 10  # keyframes at 2 Hz
 
@@ -130,21 +133,6 @@ class Road:
 
 
 @dataclass
-class GroundField:
-    """Gently varying ground height: ``z = sum_i a_i sin(k_i . (x, y) + phi_i)`` (metres)."""
-
-    amplitude: np.ndarray  # [n] m
-    wavevector: np.ndarray  # [n, 2] rad/m
-    phase: np.ndarray  # [n] rad
-
-    def height(self, x, y) -> np.ndarray:
-        x = np.asarray(x, dtype=np.float64)[..., None]
-        y = np.asarray(y, dtype=np.float64)[..., None]
-        arg = x * self.wavevector[:, 0] + y * self.wavevector[:, 1] + self.phase
-        return np.sum(self.amplitude * np.sin(arg), axis=-1)
-
-
-@dataclass
 class Agents:
     """Annotated objects over the scene's S sweep times.
 
@@ -182,6 +170,7 @@ class Static:
     z0: np.ndarray  # bottom above the ground at the centre, m
     z1: np.ndarray  # top above the ground at the centre, m
     material: np.ndarray
+    porosity: np.ndarray  # mean depth (m) a beam enters before it returns; 0 = solid
 
 
 @dataclass
@@ -195,7 +184,7 @@ class Scene:
     ego_yaw: np.ndarray
     ego_speed: np.ndarray
     road: Road
-    ground: GroundField
+    ground: Terrain
     agents: Agents
     static: Static
     meta: dict = field(default_factory=dict)
@@ -283,6 +272,13 @@ def _pick(rng: np.random.Generator, mix: dict[str, float], n: int) -> list[str]:
     return [names[i] for i in rng.choice(len(names), size=n, p=p / p.sum())]
 
 
+def weighted_mix(mix: dict[str, float], world: WorldConfig) -> dict[str, float]:
+    """``mix`` with each category's frequency times its class-mix weight; a mix whose weights
+    are all 0 keeps its defaults (its places must hold something)."""
+    out = {k: v * world.weight(k) for k, v in mix.items()}
+    return out if sum(out.values()) > 0 else dict(mix)
+
+
 def _sizes(rng: np.random.Generator, categories: list[str]) -> np.ndarray:
     """[n, 3] sizes (w, l, h): the class mean times a few percent of per-object variation."""
     mean = np.array([SIZES[c] for c in categories]).reshape(-1, 3)
@@ -296,23 +292,29 @@ def speed_profile(
     p_stop: float,
     accel: float = 1.5,
     decel: float = 2.5,
+    p_creep: float = 0.5,
 ) -> np.ndarray:
     """Speed [n_steps] (m/s) of a driver: cruise at random targets, sometimes stop and wait.
 
     A small state machine stepped at ``DT`` (accelerations in m/s^2): each ``hold`` period ends
-    with a new target speed or, with probability ``p_stop``, a stop of 2 to 8 s (a red light).
+    with a new target speed or, with probability ``p_stop``, a stop of 2 to 8 s (a red light,
+    the end of a queue). With probability ``p_creep`` a stopped driver creeps up the queue
+    (0.3-1.2 m/s) until the last second of the wait.
     """
     v = np.empty(n_steps)
     target = rng.uniform(*v_range)
     cur = rng.uniform(0.0, target) if rng.random() < 0.8 else 0.0
     hold = rng.uniform(2.0, 8.0)
-    stopping, wait = False, 0.0
+    stopping, wait, creep, halted = False, 0.0, 0.0, False
     for k in range(n_steps):
         if stopping:
-            if cur > 0.0:
-                cur = max(0.0, cur - decel * DT)
+            if cur > creep and not halted:
+                cur = max(creep, cur - decel * DT)
             else:
+                halted = True
                 wait -= DT
+                goal = creep if wait > 1.0 else 0.0
+                cur += float(np.clip(goal - cur, -decel * DT, 0.5 * accel * DT))
                 if wait <= 0.0:
                     stopping = False
                     target, hold = rng.uniform(*v_range), rng.uniform(2.0, 8.0)
@@ -321,7 +323,8 @@ def speed_profile(
             hold -= DT
             if hold <= 0.0:
                 if rng.random() < p_stop:
-                    stopping, wait = True, rng.uniform(2.0, 8.0)
+                    stopping, wait, halted = True, rng.uniform(2.0, 8.0), False
+                    creep = rng.uniform(0.3, 1.2) if rng.random() < p_creep else 0.0
                 else:
                     target, hold = rng.uniform(*v_range), rng.uniform(2.0, 8.0)
         v[k] = cur
@@ -353,18 +356,8 @@ def make_road(rng: np.random.Generator, s_lo: float, s_hi: float, ds: float = 0.
     s_int = s_lo + rng.uniform(10.0, 90.0)
     while s_int < s_hi - 10.0:
         intersections.append((float(s_int), int(rng.choice([-1, 1, 0]))))
-        s_int += rng.uniform(70.0, 170.0)
+        s_int += rng.uniform(50.0, 130.0)
     return Road(s, x, y, heading, intersections)
-
-
-def make_ground(rng: np.random.Generator) -> GroundField:
-    """A few long waves (60-300 m), slopes of up to ~3 % (hilly city streets)."""
-    n = 3
-    lam = rng.uniform(60.0, 300.0, n)
-    direction = rng.uniform(0.0, 2 * np.pi, n)
-    k = (2 * np.pi / lam)[:, None] * np.stack([np.cos(direction), np.sin(direction)], 1)
-    amp = rng.uniform(0.008, 0.025, n) * lam / (2 * np.pi)  # slope of each wave: 0.8-2.5 %
-    return GroundField(amp, k, rng.uniform(0.0, 2 * np.pi, n))
 
 
 def _runs(rng, s_lo, s_hi, length, gap) -> tuple[np.ndarray, np.ndarray]:
@@ -382,20 +375,31 @@ def _runs(rng, s_lo, s_hi, length, gap) -> tuple[np.ndarray, np.ndarray]:
 def make_static(rng: np.random.Generator, road: Road, density: float) -> Static:
     """Buildings, walls, trees (trunk + canopy), poles and bushes along both sides of the road."""
     s_lo, s_hi = road.s[0], road.s[-1]
-    parts: list[tuple] = []  # (kind, s, d, yaw offset, hx, hy, z0, z1, material) rows
+    # (kind, s, d, yaw offset, hx, hy, z0, z1, material, porosity) rows
+    parts: list[tuple] = []
 
-    def add(kind, s, d, hx, hy, z0, z1, mat, yaw_off=0.0):
+    def add(kind, s, d, hx, hy, z0, z1, mat, yaw_off=0.0, porosity=0.0):
         n = len(s)
         parts.append(
             tuple(np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).copy()
-                  for v in (kind, s, d, yaw_off, hx, hy, z0, z1, mat))
+                  for v in (kind, s, d, yaw_off, hx, hy, z0, z1, mat, porosity))
         )  # fmt: skip
 
+    # Open streets (parks, car parks, wide verges) have fewer, farther buildings.
+    openness = rng.uniform(1.0, 3.5)
     for side in (-1, 1):
         # Buildings: a near row of mixed heights and a taller row behind it.
         for setback, height, gap in (
-            ((BUILDING_D, 22.0), ((4.0, 12.0), (12.0, 35.0)), (1.0, 20.0)),
-            ((35.0, 55.0), ((6.0, 16.0), (16.0, 40.0)), (5.0, 30.0)),
+            (
+                (BUILDING_D, 22.0 + 12.0 * (openness - 1.0)),
+                ((4.0, 12.0), (12.0, 35.0)),
+                (1.0, 25.0 * openness),
+            ),
+            (
+                (26.0 + 6.0 * openness, 45.0 + 6.0 * openness),
+                ((6.0, 16.0), (16.0, 40.0)),
+                (3.0, 20.0),
+            ),
         ):
             st, ln = _runs(rng, s_lo, s_hi, (8.0, 25.0), gap)
             mid = st + ln / 2
@@ -406,7 +410,8 @@ def make_static(rng: np.random.Generator, road: Road, density: float) -> Static:
             front = rng.uniform(*setback, n)
             tall = rng.random(n) < 0.2
             h = np.where(tall, rng.uniform(*height[1], n), rng.uniform(*height[0], n))
-            add(RECT, mid, side * (front + depth / 2), ln / 2, depth / 2, 0.0, h, M_BUILDING)
+            # Foundations go below the ground so that a building on a slope has no gap under it.
+            add(RECT, mid, side * (front + depth / 2), ln / 2, depth / 2, -1.5, h, M_BUILDING)
         # Low walls and fences in front of some buildings.
         st, ln = _runs(rng, s_lo, s_hi, (5.0, 20.0), (10.0, 60.0))
         mid = st + ln / 2
@@ -420,12 +425,21 @@ def make_static(rng: np.random.Generator, road: Road, density: float) -> Static:
                                  zip(st, ln, strict=True)] or [np.zeros(0)])  # fmt: skip
         s_tree = s_tree[~road.in_intersection(s_tree, side, margin=2.0)]
         s_tree = s_tree[rng.random(len(s_tree)) < density]
+        d_tree = side * (TREE_D + rng.uniform(-0.1, 0.1, len(s_tree)))
+        # Park and yard trees behind the sidewalk, more of them in open streets (buildings
+        # standing there hide them).
+        n_yard = int(density * (openness - 0.5) * (s_hi - s_lo) / 15.0)
+        s_tree = np.concatenate([s_tree, rng.uniform(s_lo, s_hi, n_yard)])
+        d_tree = np.concatenate([d_tree, side * rng.uniform(16.5, 16.5 + 8.0 * openness, n_yard)])
         n = len(s_tree)
-        d_tree = side * (TREE_D + rng.uniform(-0.1, 0.1, n))
         trunk_h = rng.uniform(2.8, 4.0, n)
         add(CIRCLE, s_tree, d_tree, rng.uniform(0.15, 0.3, n), 0.0, 0.0, trunk_h, M_VEGETATION)
-        add(CIRCLE, s_tree, d_tree, rng.uniform(1.5, 3.2, n), 0.0, trunk_h - 0.3,
-            trunk_h + rng.uniform(2.5, 7.0, n), M_VEGETATION)  # fmt: skip
+        # The canopy: several porous blobs per tree, so its returns form an irregular cloud.
+        for _ in range(3):
+            off = rng.uniform(-1.2, 1.2, n)
+            add(CIRCLE, s_tree + off, d_tree + rng.uniform(-1.0, 1.0, n), rng.uniform(1.0, 2.6, n),
+                0.0, trunk_h - 0.3 + rng.uniform(0.0, 1.5, n), trunk_h + rng.uniform(2.0, 6.5, n),
+                M_VEGETATION, porosity=rng.uniform(0.5, 1.5, n))  # fmt: skip
         # Street lights and sign poles.
         s_pole = np.arange(s_lo + rng.uniform(0.0, 30.0), s_hi, 30.0) + rng.uniform(-5, 5)
         s_pole = s_pole[~road.in_intersection(s_pole, side, margin=1.0)]
@@ -437,13 +451,36 @@ def make_static(rng: np.random.Generator, road: Road, density: float) -> Static:
         keep = ~road.in_intersection(mid, side, margin=ln / 2)
         n = int(keep.sum())
         add(RECT, mid[keep], side * 14.6, ln[keep] / 2, 0.4, 0.0, rng.uniform(0.6, 1.6, n),
-            M_VEGETATION)  # fmt: skip
+            M_VEGETATION, porosity=rng.uniform(0.15, 0.4, n))  # fmt: skip
+        # Kerbside clutter: bollards, hydrants, bins, sign posts, low planters.
+        s_clut = np.sort(rng.uniform(s_lo, s_hi, int((s_hi - s_lo) / 12.0)))
+        s_clut = s_clut[~road.in_intersection(s_clut, side, margin=1.0)]
+        n = len(s_clut)
+        # On the kerb line with the trees and poles, clear of the sidewalk's walkers.
+        add(CIRCLE, s_clut, side * rng.uniform(9.95, 10.05, n), rng.uniform(0.08, 0.22, n), 0.0,
+            0.0, rng.uniform(0.4, 1.2, n), M_MISC)  # fmt: skip
+        # Grass verges and shrubs beyond the sidewalk in the gaps between buildings.
+        s_shrub = rng.uniform(s_lo, s_hi, int(openness * (s_hi - s_lo) / 3.0))
+        n = len(s_shrub)
+        add(
+            CIRCLE,
+            s_shrub,
+            side * rng.uniform(14.8, 14.8 + 10.0 * openness, n),
+            rng.uniform(0.3, 1.2, n),
+            0.0,
+            -0.2,
+            rng.uniform(0.2, 1.4, n),
+            M_VEGETATION,
+            porosity=rng.uniform(0.2, 0.8, n),
+        )
 
-    kind, s, d, yaw_off, hx, hy, z0, z1, mat = (np.concatenate(c) for c in zip(*parts, strict=True))
+    kind, s, d, yaw_off, hx, hy, z0, z1, mat, por = (
+        np.concatenate(c) for c in zip(*parts, strict=True)
+    )
     cx, cy, heading = road.pose(s, d)
     return Static(
         kind=kind.astype(np.int64), cx=cx, cy=cy, yaw=heading + yaw_off, hx=hx, hy=hy, z0=z0,
-        z1=z1, material=mat.astype(np.int64),
+        z1=z1, material=mat.astype(np.int64), porosity=por,
     )  # fmt: skip
 
 
@@ -466,33 +503,43 @@ def _platoon(rng, s_lo, s_hi, lengths_fn, gap, exclude=None):
     return np.array(centres), np.array(lengths), names
 
 
-def simulate_scene(rng: np.random.Generator, duration_s: float) -> Scene:
-    """Simulate one scene of ``duration_s`` seconds (sweeps at 0, DT, ..., up to duration_s)."""
+def simulate_scene(
+    rng: np.random.Generator, duration_s: float, world: WorldConfig | None = None
+) -> Scene:
+    """Simulate one scene of ``duration_s`` seconds (sweeps at 0, DT, ..., up to duration_s).
+
+    ``world`` (default ``WorldConfig()``): class mix and terrain settings.
+    """
+    world = world or WorldConfig()
     n_steps = int(np.floor(duration_s / DT + 1e-9)) + 1
     times = np.arange(n_steps) * DT
-    busy = rng.uniform(0.6, 1.4)  # scene-level traffic density
+    busy = rng.uniform(0.5, 1.2)  # scene-level traffic density
 
     # Ego: most scenes drive (0-15 m/s with stops at lights), some wait the whole scene.
     if rng.random() < 0.1:
         ego_v = np.zeros(n_steps)
     else:
-        ego_v = speed_profile(rng, n_steps, (4.0, 15.0), p_stop=0.3)
+        ego_v = speed_profile(rng, n_steps, (4.0, 14.0), p_stop=0.3)
     ego_s = _travel(ego_v)
     s_lo, s_hi = -ROAD_MARGIN, ego_s[-1] + ROAD_MARGIN
     road = make_road(rng, s_lo, s_hi)
-    ground = make_ground(rng)
+    ground = make_terrain(rng, road, INTERSECTION_WIDTH, KERB_D, SIDEWALK_END_D, world.max_slope)
     static = make_static(rng, road, density=rng.uniform(0.5, 1.0))
     agents = _AgentList(n_steps)
     ego_d = LANES[EGO_LANE][0]
 
+    lane_mix = weighted_mix(LANE_MIX, world)
+    parked_mix = weighted_mix(PARKED_MIX, world)
+    ped_mix = weighted_mix(PED_MIX, world)
+
     def lane_vehicle():
-        name = _pick(rng, LANE_MIX, 1)[0]
+        name = _pick(rng, lane_mix, 1)[0]
         return name, SIZES[name][1] * rng.uniform(0.9, 1.1)
 
     # Moving traffic: each lane is a queue that moves with the lane's speed profile, so the
     # gaps between its vehicles stay constant (no collisions); the ego lane moves with the ego.
     for lane, (d, direction) in enumerate(LANES):
-        v = ego_v if lane == EGO_LANE else speed_profile(rng, n_steps, (3.0, 14.0), p_stop=0.3)
+        v = ego_v if lane == EGO_LANE else speed_profile(rng, n_steps, (3.0, 13.0), p_stop=0.35)
         travel = direction * _travel(v)
         span = abs(travel[-1])
         exclude = (0.0, 2.4 + 1.0) if lane == EGO_LANE else None
@@ -517,15 +564,20 @@ def simulate_scene(rng: np.random.Generator, duration_s: float) -> Scene:
             x, y, yaw, speed = _turns(rng, road, s_t, x, y, yaw, v, direction, lengths)
         agents.add(names, x, y, yaw, speed, size, False, rng)
 
-    # Bicycles: rare, in the bike lanes at 3.5-6.5 m/s.
+    # Cyclists in the bike lanes at 2.5-6.5 m/s (rarer than cars; class_mix scales them).
+    w_bike = world.weight("vehicle.bicycle")
     for side in (-1, 1):
+        if w_bike <= 0:
+            break
         direction = -side
-        v = rng.uniform(3.5, 6.5)
+        v = rng.uniform(2.5, 6.5)
         travel = direction * v * times
         centres, lengths, names = _platoon(
             rng, s_lo - v * duration_s, s_hi + v * duration_s,
-            lambda: ("vehicle.bicycle", 1.7), (30.0, 500.0),
+            lambda: ("vehicle.bicycle", 1.7), (30.0 / w_bike, 400.0 / w_bike),
         )  # fmt: skip
+        if len(centres) == 0:
+            continue
         s_t = centres[:, None] + travel[None, :]
         x, y, h = road.pose(s_t, side * BIKE_D)
         agents.add(names, x, y, h if direction > 0 else h + np.pi, np.full(s_t.shape, v),
@@ -533,16 +585,16 @@ def simulate_scene(rng: np.random.Generator, duration_s: float) -> Scene:
 
     # Parked vehicles in the parking lanes and construction zones with cones and barriers.
     for side in (-1, 1):
-        zones_st, zones_ln = _runs(rng, s_lo, s_hi, (15.0, 40.0), (80.0, 400.0))
+        zones_st, zones_ln = _runs(rng, s_lo, s_hi, (15.0, 40.0), (150.0, 600.0))
         in_zone = lambda s, a=zones_st, b=zones_ln: np.any(  # noqa: E731
             (s[:, None] > a - 3.0) & (s[:, None] < a + b + 3.0), axis=1
         )
-        st, ln = _runs(rng, s_lo, s_hi, (5.0, 50.0), (5.0, 50.0 / busy))
+        st, ln = _runs(rng, s_lo, s_hi, (10.0, 60.0), (5.0, 40.0 / busy))
         s_car, names = [], []
         for a, b in zip(st, ln, strict=True):
             s = a
             while s < a + b:
-                name = _pick(rng, PARKED_MIX, 1)[0]
+                name = _pick(rng, parked_mix, 1)[0]
                 length = SIZES[name][1] * rng.uniform(0.9, 1.1)
                 s_car.append(s + length / 2)
                 names.append(name)
@@ -564,8 +616,8 @@ def simulate_scene(rng: np.random.Generator, duration_s: float) -> Scene:
             v = rng.uniform(1.1, 1.7)
             centres, _, names = _platoon(
                 rng, s_lo - v * duration_s, s_hi + v * duration_s,
-                lambda: (_pick(rng, PED_MIX, 1)[0] if rng.random() > 0.01 else "animal", 0.8),
-                (1.0, 150.0 / busy),
+                lambda: (_pick(rng, ped_mix, 1)[0] if rng.random() > 0.01 else "animal", 0.8),
+                (2.0, 220.0 / busy / max(world.weight("human.pedestrian.adult"), 1e-3)),
             )  # fmt: skip
             if len(centres) == 0:
                 continue
@@ -574,13 +626,13 @@ def simulate_scene(rng: np.random.Generator, duration_s: float) -> Scene:
             agents.add(names, x, y, h if direction > 0 else h + np.pi, np.full(s_t.shape, v),
                        _sizes(rng, names), False, rng)  # fmt: skip
         # Standing people (groups), bins and parked bicycles at the back of the sidewalk.
+        standing = weighted_mix({"human.pedestrian.adult": 0.6,
+                                 "movable_object.pushable_pullable": 0.25,
+                                 "vehicle.bicycle": 0.05, "static_object.bicycle_rack": 0.05},
+                                world)  # fmt: skip
         centres, _, names = _platoon(
-            rng, s_lo, s_hi,
-            lambda: (rng.choice(["human.pedestrian.adult", "movable_object.pushable_pullable",
-                                 "vehicle.bicycle", "static_object.bicycle_rack"],
-                                p=[0.6, 0.25, 0.1, 0.05]), 0.8),
-            (0.5, 120.0 / busy),
-        )  # fmt: skip
+            rng, s_lo, s_hi, lambda m=standing: (_pick(rng, m, 1)[0], 0.8), (0.5, 120.0 / busy)
+        )
         if len(centres):
             x, y, h = road.pose(centres, side * STANDING_D)
             yaw = h + rng.uniform(-np.pi, np.pi, len(centres))
@@ -588,12 +640,46 @@ def simulate_scene(rng: np.random.Generator, duration_s: float) -> Scene:
             yaw = np.where(rack, h + np.pi / 2, yaw)
             agents.add(names, x, y, yaw, 0.0, _sizes(rng, names), True, rng)
 
+    crossing = _crossings(rng, road, agents, times, busy, ped_mix,
+                          world.weight("human.pedestrian.adult"))  # fmt: skip
+
     ex, ey, eh = road.pose(ego_s, ego_d)
     return Scene(
         times=times, ego_x=ex, ego_y=ey, ego_z=ground.height(ex, ey), ego_yaw=eh,
         ego_speed=ego_v, road=road, ground=ground, agents=agents.build(), static=static,
-        meta={"busy": busy},
+        meta={"busy": busy, "crossing": crossing},
     )  # fmt: skip
+
+
+def _crossings(rng, road: Road, agents: _AgentList, times, busy, ped_mix, weight: float) -> int:
+    """Groups of pedestrians that wait at the kerb beside a side street, then cross the road.
+
+    Each group (1-4 people) waits until a random time, walks across at 0.9-1.6 m/s, and stands
+    on the far sidewalk; positions [n, S] follow the crosswalk just outside the opening.
+    Returns the number of people placed.
+    """
+    placed = 0
+    for s_int, _ in road.intersections:
+        for _ in range(rng.poisson(1.5 * busy * weight)):
+            size = int(rng.integers(1, 5))
+            start_side = int(rng.choice([-1, 1]))
+            s_c = s_int + rng.choice([-1, 1]) * (INTERSECTION_WIDTH / 2 + 2.0)
+            t0 = rng.uniform(-5.0, times[-1])
+            v = rng.uniform(0.9, 1.6)
+            d0, d1 = start_side * (KERB_D + 1.0), -start_side * (KERB_D + 1.0)
+            names = _pick(rng, ped_mix, size)
+            s_off = rng.uniform(-1.2, 1.2, size)
+            d_off = rng.uniform(-0.6, 0.6, size)
+            walked = np.clip(v * (times - t0), 0.0, abs(d1 - d0))
+            d_t = d0 - start_side * walked[None, :] + d_off[:, None]
+            s_t = np.broadcast_to(s_c + s_off[:, None], d_t.shape)
+            x, y, h = road.pose(s_t, d_t)
+            walking = (times > t0) & (walked < abs(d1 - d0))
+            speed = np.broadcast_to(np.where(walking, v, 0.0), d_t.shape)
+            yaw = h - start_side * np.pi / 2
+            agents.add(names, x, y, yaw, speed, _sizes(rng, names), False, rng)
+            placed += size
+    return placed
 
 
 def _construction_zone(rng, road: Road, agents: _AgentList, side: int, start: float, length: float):

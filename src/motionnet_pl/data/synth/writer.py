@@ -23,6 +23,7 @@ import numpy as np
 from motionnet_pl.data.classes import NUSCENES_CATEGORIES
 from motionnet_pl.data.geometry import yaw_to_quat
 from motionnet_pl.data.nuscenes import TABLES
+from motionnet_pl.data.synth.config import AnnotationJitter, WorldConfig
 from motionnet_pl.data.synth.lidar import LidarSpec, Prisms, agent_prisms, cast_sweep, static_prisms
 from motionnet_pl.data.synth.world import (
     ATTR_CYCLE,
@@ -99,18 +100,43 @@ def _visibility(hits: int, unoccluded: int) -> str:
     return "1" if frac < 0.4 else "2" if frac < 0.6 else "3" if frac < 0.8 else "4"
 
 
-def generate_scene(root: str | Path, index: int, seed: int, duration_s: float) -> dict:
+def jitter_boxes(
+    rng: np.random.Generator, boxes: np.ndarray, yaw: np.ndarray, jitter: AnnotationJitter
+) -> np.ndarray:
+    """Hand-label noise on one instance's keyframe boxes [J, 10] (true yaw [J], rad).
+
+    Centre (xy, z) and yaw get independent per-keyframe noise; the size is the true size times
+    one per-instance factor and a small per-keyframe one (see ``AnnotationJitter``).
+    """
+    out = np.array(boxes, dtype=np.float64, copy=True)
+    if not jitter.enabled or len(out) == 0:
+        return out
+    n = len(out)
+    out[:, 0:2] += rng.normal(0.0, jitter.xy, (n, 2))
+    out[:, 2] += rng.normal(0.0, jitter.z, n)
+    scale = 1.0 + rng.normal(0.0, jitter.instance_size, 3)
+    out[:, 3:6] *= scale * (1.0 + rng.normal(0.0, jitter.size, (n, 3)))
+    out[:, 6:10] = yaw_to_quat(yaw + np.radians(rng.normal(0.0, jitter.yaw, n)))
+    return out
+
+
+def generate_scene(
+    root: str | Path, index: int, seed: int, duration_s: float, world: WorldConfig | None = None
+) -> dict:
     """Simulate scene ``index`` and write its sweeps; returns its table rows and counts.
 
     The scene ends at its last keyframe: ``floor(2 * duration_s) + 1`` keyframes, 10 sweeps apart.
+    ``world`` (default ``WorldConfig()``): class mix, terrain, annotation jitter.
     """
+    world = world or WorldConfig()
     root = Path(root)
     name = scene_name(index)
     n_key = int(math.floor(duration_s / (DT * SWEEPS_PER_KEYFRAME) + 1e-9)) + 1
     n_steps = (n_key - 1) * SWEEPS_PER_KEYFRAME + 1
     world_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 0]))
     lidar_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 1]))
-    scene = simulate_scene(world_rng, (n_steps - 1) * DT)
+    label_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 2]))
+    scene = simulate_scene(world_rng, (n_steps - 1) * DT, world)
     spec = LidarSpec()
     agents = scene.agents
     n_agents = len(agents.category)
@@ -198,8 +224,11 @@ def generate_scene(root: str | Path, index: int, seed: int, duration_s: float) -
         inst_tok = token("instance", *key, int(i))
         ann_tok = [token("sample_annotation", *key, int(i), j) for j in span]
         category = agents.category[i]
+        keys_k = np.array(span) * SWEEPS_PER_KEYFRAME
+        labelled = jitter_boxes(label_rng, boxes[list(span), i], agents.yaw[i, keys_k],
+                                world.annotation_jitter)  # fmt: skip
         for n, j in enumerate(span):
-            box = boxes[j, i]
+            box = labelled[n]
             speed = float(agents.speed[i, j * SWEEPS_PER_KEYFRAME])
             rows["sample_annotation"].append(
                 {
@@ -342,19 +371,24 @@ def generate_dataset(
     workers: int = 1,
     progress: bool = True,
     splits: tuple[float, float, float] = (0.7, 0.15, 0.15),
+    world: WorldConfig | dict | None = None,
 ) -> dict:
     """Write ``num_scenes`` synthetic scenes of ``duration_s`` seconds in nuScenes format.
+
+    ``world``: a ``WorldConfig`` or its dict form (``annotation_jitter``, ``class_mix``,
+    ``max_slope``); refused by name when it has unknown keys, categories or negative weights.
 
     Returns a summary: ``scenes``, ``samples``, ``sweeps``, ``annotations``, ``instances``,
     ``seconds`` (wall time) and ``root``.
     """
     _check_args(num_scenes, seed, duration_s, workers, tuple(splits))
+    world = WorldConfig.from_dict(world)
     start = time.perf_counter()
     root = Path(root)
     (root / version).mkdir(parents=True, exist_ok=True)
     (root / "maps").mkdir(parents=True, exist_ok=True)
     indices = list(range(num_scenes))
-    args = [(root, i, seed, float(duration_s)) for i in indices]
+    args = [(root, i, seed, float(duration_s), world) for i in indices]
     results: list[dict] = []
 
     def report(i: int, rows: dict) -> None:
