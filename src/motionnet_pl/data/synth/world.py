@@ -47,6 +47,7 @@ PED_SUBLANES = ((10.6, 1), (11.35, 1), (12.1, -1), (12.85, -1))  # (|d|, directi
 STANDING_D = 13.35
 TREE_D, POLE_D = 10.0, 9.95
 TURN_RADIUS = 6.5
+TURN_SPEED = 4.0  # m/s: a turning driver slows to this (about 2.5 m/s^2 sideways at the radius)
 INTERSECTION_WIDTH = 16.0
 # Margin of road beyond the ego's first and last position: more than the LiDAR range.
 ROAD_MARGIN = 150.0
@@ -715,7 +716,8 @@ def _turns(rng, road: Road, s_t, x, y, yaw, v, direction: int, lengths):
 
     ``s_t``, ``x``, ``y``, ``yaw``: [n, S] lane-following states; ``v``: [S] lane speed.
     A turner follows its lane until ``TURN_RADIUS`` before the side street's axis, then turns at
-    yaw rate ``-v / TURN_RADIUS`` through 90 degrees and drives straight on.
+    ``TURN_SPEED`` at most and yaw rate ``-v / TURN_RADIUS`` through 90 degrees and drives
+    straight on.
     Returns (x, y, yaw, speed), each [n, S].
     """
     speed = np.broadcast_to(v, s_t.shape).copy()
@@ -745,7 +747,10 @@ def _turns(rng, road: Road, s_t, x, y, yaw, v, direction: int, lengths):
                 continue
         turned = 0.0
         for k in range(k0, s_t.shape[1] - 1):
-            step = v[k] * DT
+            # Slow through the corner (and on the new street's first metres), then lane speed.
+            vk = min(v[k], TURN_SPEED) if turned < np.pi / 2 or k - k0 < 40 else v[k]
+            speed[i, k] = vk
+            step = vk * DT
             dpsi = -min(step / TURN_RADIUS, np.pi / 2 - turned)
             mid = yaw[i, k] + dpsi / 2
             x[i, k + 1] = x[i, k] + step * np.cos(mid)
