@@ -421,7 +421,7 @@ def make_static(rng: np.random.Generator, road: Road, density: float) -> Static:
         add(RECT, mid[keep], side * 14.3, ln[keep] / 2, 0.15, 0.0, rng.uniform(0.8, 2.5, n),
             M_BUILDING)  # fmt: skip
         # Trees on the kerb side of the sidewalk, in runs.
-        st, ln = _runs(rng, s_lo, s_hi, (20.0, 80.0), (10.0, 60.0))
+        st, ln = _runs(rng, s_lo, s_hi, (20.0, 80.0), (5.0, 35.0))
         s_tree = np.concatenate([a + np.arange(0.0, b, rng.uniform(6.0, 12.0)) for a, b in
                                  zip(st, ln, strict=True)] or [np.zeros(0)])  # fmt: skip
         s_tree = s_tree[~road.in_intersection(s_tree, side, margin=2.0)]
@@ -433,12 +433,14 @@ def make_static(rng: np.random.Generator, road: Road, density: float) -> Static:
         s_tree = np.concatenate([s_tree, rng.uniform(s_lo, s_hi, n_yard)])
         d_tree = np.concatenate([d_tree, side * rng.uniform(16.5, 16.5 + 8.0 * openness, n_yard)])
         n = len(s_tree)
-        trunk_h = rng.uniform(2.8, 4.0, n)
+        trunk_h = rng.uniform(2.4, 3.6, n)
         add(CIRCLE, s_tree, d_tree, rng.uniform(0.15, 0.3, n), 0.0, 0.0, trunk_h, M_VEGETATION)
-        # The canopy: several porous blobs per tree, so its returns form an irregular cloud.
+        # The canopy: several porous blobs per tree, so its returns form an irregular cloud; it
+        # leans over the sidewalk, clear of the outer lane's trucks and buses.
         for _ in range(3):
             off = rng.uniform(-1.2, 1.2, n)
-            add(CIRCLE, s_tree + off, d_tree + rng.uniform(-1.0, 1.0, n), rng.uniform(1.0, 2.6, n),
+            lean = side * rng.uniform(-0.3, 1.5, n)
+            add(CIRCLE, s_tree + off, d_tree + lean, rng.uniform(1.2, 2.8, n),
                 0.0, trunk_h - 0.3 + rng.uniform(0.0, 1.5, n), trunk_h + rng.uniform(2.0, 6.5, n),
                 M_VEGETATION, porosity=rng.uniform(0.5, 1.5, n))  # fmt: skip
         # Street lights and sign poles.
