@@ -260,8 +260,8 @@ def reference_sweep_stats(path: str | Path) -> dict:
 def _fmt(v, digits: int = 2) -> str:
     if v is None or (isinstance(v, float) and not np.isfinite(v)):
         return "-"
-    if isinstance(v, (int, np.integer)) or float(v).is_integer() and abs(v) >= 100:
-        return f"{int(round(v)):,}"
+    if isinstance(v, (int, np.integer)) or digits == 0:
+        return f"{v:,.0f}"
     return f"{v:.{digits}f}"
 
 
