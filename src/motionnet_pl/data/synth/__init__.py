@@ -1,7 +1,8 @@
 """The synthetic world: simulated city scenes written as a nuScenes-format dataset.
 
-``generate_dataset(root, num_scenes, ...)`` (see ``writer``) is the entry point; ``world``
-simulates a scene, ``lidar`` casts its sweeps.
+``generate_dataset(root, num_scenes, ..., world=...)`` (see ``writer``) is the entry point;
+``config`` holds the world settings (labelling jitter, class mix), ``world`` simulates a scene
+on the ground of ``terrain``, ``lidar`` casts its sweeps.
 """
 
 from motionnet_pl.data.synth.writer import generate_dataset

@@ -9,7 +9,12 @@ run towards increasing ``s``.
 
 The cross-section, in metres of ``|d|``:
 lanes at 1.75 and 5.25, bike lane 6.9, parking 8.6, kerb 9.8, sidewalk to 13.8, buildings
-from 15.0 on.
+from 15.0 on (farther in open streets). The ground (``terrain``) is crowned, kerbed and rolling.
+
+Behaviour: lane queues stop, creep and start again (``speed_profile``), some outer-lane vehicles
+turn into side streets at walking pace, cyclists ride the bike lanes, pedestrians walk the
+sidewalks, stand in groups and cross at side streets. ``WorldConfig.class_mix`` scales how often
+each category is placed.
 """
 
 from __future__ import annotations
