@@ -144,7 +144,7 @@ def test_a_data_root_without_dataset_or_cache_is_refused(home, tmp_path):
 def test_every_experiment_composes_and_runs_one_batch(home, experiment, tmp_path):
     """Each experiment file, on the shared smoke data, runs one train/val/test batch."""
     smoke_data = [
-        f"data.root={home}/data_cache/synthetic/world_s0_n3",
+        f"data.root={home}/data_cache/synthetic/world_v2_s0_n3",
         "data.synthetic.num_scenes=3",
         "data.synthetic.duration_s=3.5",
         "data.grid.x_range=[-8.0,8.0]",

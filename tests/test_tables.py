@@ -243,7 +243,7 @@ def test_rows_with_all_terms_train_from_their_config(row):
 @pytest.mark.slow
 def test_all_terms_with_mgda_train_one_batch_on_the_smoke_data(home, tmp_path):  # noqa: F811
     overrides = [
-        f"data.root={home}/data_cache/synthetic/world_s0_n3",
+        f"data.root={home}/data_cache/synthetic/world_v2_s0_n3",
         "data.synthetic.num_scenes=3",
         "data.synthetic.duration_s=3.5",
         "data.grid.x_range=[-8.0,8.0]",
@@ -284,7 +284,7 @@ def test_table1_multirun_gives_one_tagged_mlflow_run_per_row(home):  # noqa: F81
         home,
         "-m",
         "experiment=paper_table1",
-        f"data.root={home}/data_cache/synthetic/world_s0_n3",
+        f"data.root={home}/data_cache/synthetic/world_v2_s0_n3",
         "data.synthetic.num_scenes=3",
         "data.synthetic.duration_s=3.5",
         "data.grid.x_range=[-8.0,8.0]",

@@ -1,6 +1,7 @@
 # The built-in synthetic world, written in nuScenes format on first use, then preprocessed.
+# (v2: terrain, box jitter and behaviour of 2026-12; worlds of the older generator stay apart.)
 _target_: motionnet_pl.data.datamodule.MotionNetDataModule
-root: ${paths.data_dir}/synthetic/world_s${data.synthetic.seed}_n${data.synthetic.num_scenes}
+root: ${paths.data_dir}/synthetic/world_v2_s${data.synthetic.seed}_n${data.synthetic.num_scenes}
 cache_dir: ${data.root}_cache/f${data.num_frames}_g${data.grid.x_range[1]}
 synthetic:
   num_scenes: 12

@@ -9,6 +9,9 @@ data:
     num_scenes: 8
     duration_s: 20.0
     workers: 2
+    # Rare classes raised so that every class's test accuracy rests on a few hundred cells.
+    world:
+      class_mix: {vehicle.bicycle: 5.0, human.pedestrian.adult: 2.5}
   grid:
     x_range: [-16.0, 16.0]
     y_range: [-16.0, 16.0]
