@@ -208,7 +208,11 @@ def test_rows_with_all_terms_train_from_their_config(row):
     import lightning as L
 
     cfg = compose_row(
-        "paper_table1", row, "data.grid.x_range=[-2.0,2.0]", "data.grid.y_range=[-2.0,2.0]"
+        "paper_table1",
+        row,
+        "data.grid.x_range=[-2.0,2.0]",
+        "data.grid.y_range=[-2.0,2.0]",
+        "metrics.border=2",  # the default 8 leaves no cell of 16 x 16
     )
     HydraConfig.instance().set_config(cfg)
     module = build_module(cfg)

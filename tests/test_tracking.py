@@ -227,3 +227,25 @@ def test_git_commit_outside_a_checkout_is_unknown(tmp_path):
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+def test_a_run_leaves_the_process_tracking_uri_as_it_was(monkeypatch):
+    """Lightning's MLFlowLogger sets MLFLOW_TRACKING_URI for the whole process; a later run in
+    the same process (and every app it starts) must not inherit the first run's store."""
+    import mlflow
+
+    from motionnet_pl.utils.tracking import TRACKING_URI_ENV, tracking_env_kept
+
+    monkeypatch.delenv(TRACKING_URI_ENV, raising=False)
+    previous = mlflow.get_tracking_uri()
+    try:
+        with tracking_env_kept():
+            mlflow.set_tracking_uri("sqlite:////tmp/elsewhere.db")
+            assert os.environ.get(TRACKING_URI_ENV) == "sqlite:////tmp/elsewhere.db"
+        assert TRACKING_URI_ENV not in os.environ
+        monkeypatch.setenv(TRACKING_URI_ENV, "http://127.0.0.1:5000")
+        with tracking_env_kept():
+            os.environ[TRACKING_URI_ENV] = "sqlite:////tmp/other.db"
+        assert os.environ[TRACKING_URI_ENV] == "http://127.0.0.1:5000"
+    finally:
+        mlflow.set_tracking_uri(previous)

@@ -26,7 +26,14 @@ register_resolvers()
 
 
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
-    """Load the checkpoint, test, print and log the table."""
+    """Load the checkpoint, test, print and log the table (``MLFLOW_TRACKING_URI`` kept)."""
+    from motionnet_pl.utils.tracking import tracking_env_kept
+
+    with tracking_env_kept():
+        return _evaluate(cfg)
+
+
+def _evaluate(cfg: DictConfig) -> dict[str, Any]:
     from motionnet_pl.callbacks import BEVFigureLogger
     from motionnet_pl.checkpoints import apply_checkpoint_config, load_weights
     from motionnet_pl.utils.tracking import job_overrides, log_config, log_run_metadata

@@ -226,7 +226,15 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     """Validate the config, print it, resolve a resume, open the loggers; then ``fit_and_test``.
 
     An error after the MLflow run is open marks it FAILED with the error (then propagates).
+    The process's ``MLFLOW_TRACKING_URI`` is left as it was (``tracking_env_kept``).
     """
+    from motionnet_pl.utils.tracking import tracking_env_kept
+
+    with tracking_env_kept():
+        return _train(cfg)
+
+
+def _train(cfg: DictConfig) -> dict[str, Any]:
     from motionnet_pl.fault import record_failure, resolve_resume
 
     validate_job_config(cfg)  # before any run is opened or file written

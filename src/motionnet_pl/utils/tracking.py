@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import urllib.error
 import urllib.request
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +116,21 @@ def mlflow_logger_node(logger_cfg: Any) -> Any | None:
         if is_mlflow_logger_class(logger_class(name, node)):
             return node
     return None
+
+
+@contextlib.contextmanager
+def tracking_env_kept() -> Iterator[None]:
+    """Restore ``MLFLOW_TRACKING_URI`` as it was on leaving the block: Lightning's MLFlowLogger
+    sets it for the whole process (``mlflow.set_tracking_uri``), which would send a later run
+    in the same process (a notebook, a test session) and the apps it starts to this store."""
+    before = os.environ.get(TRACKING_URI_ENV)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(TRACKING_URI_ENV, None)
+        else:
+            os.environ[TRACKING_URI_ENV] = before
 
 
 def resolve_tracking_uri(uri: str | None) -> str:
