@@ -75,7 +75,7 @@ def test_hydra_apps_refuse_bad_input_in_one_line(monkeypatch, capsys, tmp_path, 
 @pytest.mark.parametrize(
     ("main", "argv", "message"),
     [
-        (export.main, ["--ckpt", "/nope.ckpt", "--out", "x.onnx"], "checkpoint file not found"),
+        (export.main, ["--ckpt", "/nope.ckpt", "--out", "x.onnx"], "checkpoint not found"),
         (export.main, ["--out", "x.onnx"], "one of the arguments --ckpt --random-init"),
         (predict.main, ["--root", "/nope", "--random-init", "--out", "o"], "/nope does not exist"),
         (predict.main, ["--root", "r", "--random-init", "--out", "o", "--every", "0"], "--every"),
