@@ -1,6 +1,6 @@
 # @package _global_
-# The embedded default (`make train`): a small synthetic world, trained and tested on this
-# 2-core CPU in about 15 minutes. Same network as the paper; a smaller grid and a short schedule.
+# The embedded default (`make train`): a small synthetic world, trained and tested on a
+# 2-core CPU (time: BENCHMARKS.md). Same network as the paper; a smaller grid and a short schedule.
 defaults:
   - override /trainer: cpu
 
