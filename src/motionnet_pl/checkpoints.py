@@ -77,10 +77,10 @@ def load_weights(module: torch.nn.Module, path: str | Path, fmt: str = "auto") -
     if fmt not in ("auto", "lightning", "official"):
         raise CheckpointError(f"checkpoint_format={fmt!r}: expected auto, lightning or official")
     if fmt in ("auto", "official"):
-        from motionnet_pl.models.official import MGDA_KEYS, STATE_DICT_KEY
+        from motionnet_pl.models.official import is_official_checkpoint
 
         obj = _read(path)
-        if isinstance(obj, dict) and (STATE_DICT_KEY in obj or all(k in obj for k in MGDA_KEYS)):
+        if is_official_checkpoint(obj):
             fmt = "official"
         elif fmt == "official":
             raise CheckpointError(
@@ -159,9 +159,8 @@ def load_network(path: str | Path | None, model_cfg: Any | None = None) -> Loade
     weights do not fit the network.
     """
     from motionnet_pl.models.official import (
-        MGDA_KEYS,
-        STATE_DICT_KEY,
         build_official_architecture,
+        is_official_checkpoint,
         load_official_checkpoint,
     )
 
@@ -169,7 +168,7 @@ def load_network(path: str | Path | None, model_cfg: Any | None = None) -> Loade
         return LoadedNetwork(build_official_architecture().eval(), None, "random")
     path = Path(path)
     obj = _read(path)
-    if isinstance(obj, dict) and (STATE_DICT_KEY in obj or all(k in obj for k in MGDA_KEYS)):
+    if is_official_checkpoint(obj):
         return LoadedNetwork(load_official_checkpoint(path), None, "official")
     if not isinstance(obj, dict) or "state_dict" not in obj:
         keys = list(obj)[:5] if isinstance(obj, dict) else type(obj).__name__

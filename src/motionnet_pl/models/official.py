@@ -47,6 +47,12 @@ class OfficialCheckpointError(ValueError):
     """A checkpoint file that is not a loadable checkpoint of the authors' MotionNet."""
 
 
+def is_official_checkpoint(obj: object) -> bool:
+    """Whether a loaded checkpoint dict has the layout of the release's files (its single-model
+    ``model_state_dict`` or its MGDA scripts' two parts)."""
+    return isinstance(obj, dict) and (STATE_DICT_KEY in obj or all(k in obj for k in MGDA_KEYS))
+
+
 def build_official_architecture(
     in_channels: int = 13, num_classes: int = 5, num_states: int = 2, future_steps: int = 20
 ) -> MotionNet:
