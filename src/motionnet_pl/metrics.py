@@ -101,6 +101,9 @@ class MotionNetMetrics(Metric):
                 f"MotionNetMetrics: horizons must be distinct future sweeps >= 1, got {horizons}"
             )
         self.horizons = horizons
+        # The horizon whose errors are the headline's (set by update; not a synced state: every
+        # process sees the same future length).
+        self._headline_horizon: int | None = None
         if int(border) != border or border < 0:
             raise ValueError(f"MotionNetMetrics: border must be an integer >= 0, got {border!r}")
         speed_bins = tuple(float(v) for v in speed_bins)
@@ -206,15 +209,22 @@ class MotionNetMetrics(Metric):
         for group, mask in groups.items():
             getattr(self, f"err_{group}").append(error[evaluated & mask].float())
         # The release's horizons: groups by the last step's norm, validity and error per step.
-        last = gt_norm[:, -1]
-        by_last = {
-            "static": static,
-            "slow": ~static & (last >= 0) & (last < slow_max),
-            "fast": ~static & (last >= slow_max) & (last < fast_max),
-        }
+        # With the headline at the last step, that horizon is the headline: its states serve it.
+        steps = target_disp.shape[1]
+        headline_is_last = self.eval_step % steps == steps - 1
+        if headline_is_last:
+            self._headline_horizon = steps
+            by_last = groups
+        else:
+            last = gt_norm[:, -1]
+            by_last = {
+                "static": static,
+                "slow": ~static & (last >= 0) & (last < slow_max),
+                "fast": ~static & (last >= slow_max) & (last < fast_max),
+            }
         for step in self.horizons:
-            if step > target_disp.shape[1]:
-                continue  # beyond a shorter future (data.future_steps): its keys stay NaN
+            if step > steps or (headline_is_last and step == steps):
+                continue  # beyond a shorter future (its keys stay NaN), or the headline's
             i = step - 1
             at = region & valid[:, i].bool()
             err = torch.linalg.vector_norm(pred_disp[:, i] - target_disp[:, i], dim=1)
@@ -247,9 +257,8 @@ class MotionNetMetrics(Metric):
             out.update(self._stats(f"err_{group}", f"err_{group}", ""))
         for step in self.horizons:
             for group in MOTION_GROUPS:
-                out.update(
-                    self._stats(f"err_{group}_h{step}", f"err_{group}", horizon_suffix(step))
-                )
+                state = f"err_{group}" if step == self._headline_horizon else f"err_{group}_h{step}"
+                out.update(self._stats(state, f"err_{group}", horizon_suffix(step)))
         confusion = self.confusion.double()
         per_class = confusion.diagonal() / confusion.sum(dim=1)  # 0 / 0 = NaN for absent classes
         for name, acc in zip(self.class_names, per_class, strict=True):
