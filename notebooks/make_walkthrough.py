@@ -34,8 +34,9 @@ CELLS: list[tuple[str, str]] = [
         "from hydra.core.hydra_config import HydraConfig\n"
         "from hydra.utils import instantiate\n"
         "from IPython.display import Image, Markdown, display\n\n"
-        "from motionnet_pl import vis\n"
-        "from motionnet_pl.train import CONF_DIR, build_module\n\n"
+        "from motionnet_pl.builders import build_module\n"
+        "from motionnet_pl.config.compose import CONF_DIR\n"
+        "from motionnet_pl.vis import bev as vis\n\n"
         'HOME = Path(os.environ.setdefault("MOTIONNET_HOME", "walkthrough_home")).resolve()\n'
         'STEPS = int(os.environ.get("MOTIONNET_TRAIN_STEPS", "20"))\n'
         "HOME.mkdir(parents=True, exist_ok=True)\n\n\n"
@@ -92,7 +93,7 @@ CELLS: list[tuple[str, str]] = [
     (
         "code",
         "from mlflow.tracking import MlflowClient\n\n"
-        "from motionnet_pl.report import latest_parent, report_sweep\n\n"
+        "from motionnet_pl.tracking.report import latest_parent, report_sweep\n\n"
         "uri = f'sqlite:///{HOME}/runs/mlflow.db'\n"
         "client = MlflowClient(tracking_uri=uri)\n"
         "try:\n"

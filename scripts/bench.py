@@ -40,16 +40,16 @@ from pathlib import Path
 
 from motionnet_pl.data import cache
 from motionnet_pl.data.classes import NUM_CLASSES
-from motionnet_pl.data.grid import Grid
-from motionnet_pl.data.nuscenes import NuScenesReader
-from motionnet_pl.data.preprocess import (
+from motionnet_pl.data.clips import (
     ClipBuilder,
     ClipSettings,
     clip_id,
     clip_indices,
-    preprocess,
     scene_instance_ids,
 )
+from motionnet_pl.data.grid import Grid
+from motionnet_pl.data.nuscenes import NuScenesReader
+from motionnet_pl.data.preprocess import preprocess
 from motionnet_pl.data.synth import generate_dataset
 from motionnet_pl.data.synth.writer import scene_name
 
@@ -348,9 +348,9 @@ def build_model(grid: Grid):
     """The paper's MotionNet (STPN + heads), fp32, seeded."""
     import torch
 
+    from motionnet_pl.models.backbones.stpn import STPN
     from motionnet_pl.models.heads import MotionNetHeads
     from motionnet_pl.models.motionnet import MotionNet
-    from motionnet_pl.models.stpn import STPN
 
     torch.manual_seed(0)
     return MotionNet(

@@ -5,7 +5,7 @@
 all by default):
 
 - ``inference``: full 1 x 5 x 13 x 256 x 256 input, batch 1: median latency of eager fp32, of
-  each optimisation of ``motionnet_pl.inference.compile_for_inference`` alone (BatchNorm
+  each optimisation of ``motionnet_pl.deploy.fast.compile_for_inference`` alone (BatchNorm
   folding, channels-last, torch.compile, bf16 autocast) and of all together, as ratios to eager
   fp32 measured in this one process, round-robin (one call of each configuration per round, so
   that a change of machine load hits all alike); the largest difference to eager on each output.
@@ -50,15 +50,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from motionnet_pl.data.grid import Grid  # noqa: E402
-from motionnet_pl.inference import (  # noqa: E402
-    STAGES,
-    StreamingPredictor,
-    compile_for_inference,
-)
+from motionnet_pl.deploy.fast import compile_for_inference  # noqa: E402
+from motionnet_pl.deploy.streaming import STAGES, StreamingPredictor  # noqa: E402
+from motionnet_pl.models.backbones.stpn import STPN  # noqa: E402
 from motionnet_pl.models.heads import MotionNetHeads  # noqa: E402
 from motionnet_pl.models.motionnet import MotionNet  # noqa: E402
-from motionnet_pl.models.stpn import STPN  # noqa: E402
-from motionnet_pl.module import MotionNetModule  # noqa: E402
+from motionnet_pl.training.module import MotionNetModule  # noqa: E402
 from motionnet_pl.utils.malloc import keep_freed_memory  # noqa: E402
 
 # The inductor compile-worker pool keeps CPUs busy after a compile returns, which skews the
@@ -444,8 +441,9 @@ def measure_accuracy(ckpt: Path | None) -> dict | None:
     from hydra.utils import instantiate
     from omegaconf import OmegaConf, open_dict
 
-    from motionnet_pl.checkpoints import load_weights
-    from motionnet_pl.train import build_module, compose_config
+    from motionnet_pl.builders import build_module
+    from motionnet_pl.checkpoints.loader import load_weights
+    from motionnet_pl.config.compose import compose_config
 
     cfg = compose_config("eval", "experiment=default", f"ckpt_path={ckpt}")
     rows = {}

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from tests.fixtures.mini_nuscenes import MiniNuScenes, write_mini_nuscenes
+from tests.helpers import run_app
 
 
 @pytest.fixture
@@ -17,7 +20,41 @@ def mini_nuscenes(tmp_path) -> MiniNuScenes:
 def _tracking_uri_env_kept():
     """Lightning's MLFlowLogger sets MLFLOW_TRACKING_URI for the whole process when a test
     builds one in-process: no test may leak it into the apps later tests start."""
-    from motionnet_pl.utils.tracking import tracking_env_kept
+    from motionnet_pl.tracking.store import tracking_env_kept
 
     with tracking_env_kept():
         yield
+
+
+@pytest.fixture(scope="session")
+def home(tmp_path_factory) -> Path:
+    """The one trained smoke model of the suite: a project home whose smoke world, cache and
+    one finished ``experiment=smoke`` run (MLflow store, checkpoints, stdout) exist."""
+    home = tmp_path_factory.mktemp("home")
+    proc = run_app("motionnet-train", home, "experiment=smoke")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    (home / "train_stdout.txt").write_text(proc.stdout)
+    return home
+
+
+@pytest.fixture(scope="session")
+def smoke_data(home) -> Path:
+    """The data folder of ``home``: the smoke world and its cache (read, never rewritten)."""
+    return home / "data_cache"
+
+
+@pytest.fixture(scope="session")
+def sweep(tmp_path_factory):
+    """(home, client, parent run, [child runs]) of one two-job smoke multirun."""
+    from mlflow.tracking import MlflowClient
+
+    home = tmp_path_factory.mktemp("sweep_home")
+    proc = run_app("motionnet-train", home, "-m", "experiment=smoke", "seed=1,2")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    client = MlflowClient(tracking_uri=f"sqlite:///{home}/runs/mlflow.db")
+    exp = client.get_experiment_by_name("motionnet-smoke")
+    runs = client.search_runs([exp.experiment_id], order_by=["attributes.start_time ASC"])
+    parents = [r for r in runs if r.data.tags.get("sweep") == "parent"]
+    assert len(parents) == 1, [r.data.tags for r in runs]
+    children = [r for r in runs if r.data.tags.get("mlflow.parentRunId")]
+    return home, client, parents[0], children

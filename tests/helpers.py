@@ -1,10 +1,111 @@
-"""Small helpers shared by test modules."""
+"""Helpers shared by test modules: composing configs, running the apps, small batches."""
 
 from __future__ import annotations
 
-from motionnet_pl.train import compose_config
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from motionnet_pl.config.compose import CONF_DIR, compose_config
+
+BIN = Path(sys.executable).parent
+CONF = Path(CONF_DIR)
 
 
 def compose_train(*overrides: str):
     """The composed ``train`` config, set as the current HydraConfig (``compose_config``)."""
     return compose_config("train", *overrides)
+
+
+def app_env(home: Path) -> dict[str, str]:
+    """The environment of an app run whose project home (runs, data, MLflow store) is ``home``."""
+    return {**os.environ, "MOTIONNET_HOME": str(home), "PYTHONUNBUFFERED": "1"}
+
+
+def run_app(
+    app: str, home: Path, *overrides: str, timeout: int = 600
+) -> subprocess.CompletedProcess:
+    """Run the console script ``app`` with ``overrides`` in project home ``home``."""
+    return subprocess.run(
+        [str(BIN / app), *overrides],
+        capture_output=True,
+        text=True,
+        env=app_env(home),
+        timeout=timeout,
+    )
+
+
+def fast_overrides(data_dir: Path) -> list[str]:
+    """Smoke settings without the slow extras (test loop, figures, model export)."""
+    out = [
+        "experiment=smoke",
+        f"paths.data_dir={data_dir}",
+        "test=false",
+        "baseline_static=false",
+        "++log_mlflow_model=false",
+        "trainer.limit_val_batches=1",
+    ]
+    if "bev_figures:" in (CONF / "callbacks" / "default.yaml").read_text():
+        out.append("~callbacks.bev_figures")
+    return out
+
+
+def mlflow_runs(home: Path, experiment: str):
+    """``(client, runs of experiment oldest first)`` of the SQLite store under ``home``."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{home}/runs/mlflow.db")
+    exp = client.get_experiment_by_name(experiment)
+    assert exp is not None, f"no MLflow experiment {experiment!r}"
+    return client, client.search_runs([exp.experiment_id], order_by=["attributes.start_time ASC"])
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on (bound, then released)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def tiny_batch(b: int = 2, t: int = 5, z: int = 13, h: int = 16, w: int = 16) -> dict:
+    """A batch with one moving 4 x 4 vehicle (0.05 m per sweep along x) on background."""
+    g = torch.Generator().manual_seed(0)
+    cat = torch.zeros(b, 5, h, w)
+    cat[:, 0] = 1.0
+    cat[:, 0, 4:8, 4:8] = 0.0
+    cat[:, 1, 4:8, 4:8] = 1.0
+    disp = torch.zeros(b, 20, 2, h, w)
+    steps = torch.arange(1, 21, dtype=torch.float32) * 0.05
+    disp[:, :, 0, 4:8, 4:8] = steps[None, :, None, None]
+    state = torch.zeros(b, h, w, dtype=torch.int64)
+    state[:, 4:8, 4:8] = 1
+    return {
+        "bev": (torch.rand(b, t, z, h, w, generator=g) > 0.9).float(),
+        "disp": disp,
+        "valid": torch.ones(b, 20, h, w, dtype=torch.bool),
+        "cat": cat,
+        "non_empty": torch.ones(b, h, w, dtype=torch.bool),
+        "instance": torch.zeros(b, h, w, dtype=torch.int64),
+        "state": state,
+        "clip_id": [f"c{i}" for i in range(b)],
+    }
+
+
+def random_bn_model(seed: int = 0) -> nn.Module:
+    """The release network with random BatchNorm statistics and affines (so folding matters)."""
+    from motionnet_pl.checkpoints.official import build_official_architecture
+
+    torch.manual_seed(seed)
+    model = build_official_architecture()
+    for m in model.modules():
+        if isinstance(m, nn.modules.batchnorm._BatchNorm):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.1, 0.1)
+    return model.eval()

@@ -6,9 +6,6 @@ shared; every app run points ``paths.root_dir`` at that session folder.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -17,42 +14,11 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 
-from motionnet_pl.train import CONF_DIR, train
+from motionnet_pl.config.compose import CONF_DIR
+from motionnet_pl.train import train
+from tests.helpers import mlflow_runs, run_app
 
 EXPERIMENTS = sorted(p.stem for p in (Path(CONF_DIR) / "experiment").glob("*.yaml"))
-BIN = Path(sys.executable).parent
-
-
-def run_app(
-    app: str, home: Path, *overrides: str, timeout: int = 600
-) -> subprocess.CompletedProcess:
-    env = {**os.environ, "MOTIONNET_HOME": str(home), "PYTHONUNBUFFERED": "1"}
-    return subprocess.run(
-        [str(BIN / app), *overrides],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=timeout,
-    )
-
-
-@pytest.fixture(scope="session")
-def home(tmp_path_factory) -> Path:
-    """A project home whose smoke dataset, cache, and one trained run exist."""
-    home = tmp_path_factory.mktemp("home")
-    proc = run_app("motionnet-train", home, "experiment=smoke")
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    (home / "train_stdout.txt").write_text(proc.stdout)
-    return home
-
-
-def mlflow_runs(home: Path, experiment: str):
-    from mlflow.tracking import MlflowClient
-
-    client = MlflowClient(tracking_uri=f"sqlite:///{home}/runs/mlflow.db")
-    exp = client.get_experiment_by_name(experiment)
-    assert exp is not None, f"no MLflow experiment {experiment!r}"
-    return client, client.search_runs([exp.experiment_id], order_by=["attributes.start_time ASC"])
 
 
 def test_train_app_records_an_mlflow_run_and_prints_the_table(home):
@@ -88,7 +54,10 @@ def test_eval_app_on_our_checkpoint_matches_the_train_test(home):
 
 
 def test_eval_app_reads_an_official_checkpoint(home, tmp_path):
-    from motionnet_pl.models.official import build_official_architecture, save_official_checkpoint
+    from motionnet_pl.checkpoints.official import (
+        build_official_architecture,
+        save_official_checkpoint,
+    )
 
     path = tmp_path / "official.pth"
     save_official_checkpoint(build_official_architecture(), path)
@@ -180,14 +149,15 @@ def test_every_experiment_composes_and_runs_one_batch(home, experiment, tmp_path
     ],
 )
 def test_the_tested_checkpoint_follows_test_checkpoint(overrides, best, want):
-    from motionnet_pl.train import compose_config, tested_checkpoint
+    from motionnet_pl.builders import tested_checkpoint
+    from motionnet_pl.config.compose import compose_config
 
     assert tested_checkpoint(compose_config("train", *overrides), best) == want
 
 
 def test_an_unknown_test_checkpoint_is_refused_by_name():
-    from motionnet_pl.schema import ConfigError, validate_config
-    from motionnet_pl.train import compose_config
+    from motionnet_pl.config.compose import compose_config
+    from motionnet_pl.config.schema import ConfigError, validate_config
 
     with pytest.raises(ConfigError, match="test_checkpoint.*one of last, best"):
         validate_config(compose_config("train", "test_checkpoint=first"))
@@ -213,7 +183,7 @@ def test_train_false_tests_the_given_weights_in_a_new_run(home):
     again = client.get_run(trained.info.run_id).data
     assert again.metrics == before.metrics and again.tags == before.tags
     # The checkpoint carries the run's config as plain data.
-    from motionnet_pl.checkpoints import CONFIG_KEY
+    from motionnet_pl.checkpoints.loader import CONFIG_KEY
 
     carried = torch.load(best, map_location="cpu", weights_only=True)[CONFIG_KEY]
     assert carried["data"]["grid"]["x_range"] == [-8.0, 8.0]

@@ -9,9 +9,12 @@ import sys
 import pytest
 
 from motionnet_pl import eval as eval_app
-from motionnet_pl import export, predict, report, train, vis
+from motionnet_pl import train
 from motionnet_pl.data import cli as data_cli
-from motionnet_pl.utils.errors import one_line
+from motionnet_pl.deploy import export, predict
+from motionnet_pl.errors import one_line
+from motionnet_pl.tracking import report
+from motionnet_pl.vis import cli as vis
 
 
 def run_main(monkeypatch, capsys, main, argv):
@@ -160,7 +163,7 @@ def test_one_line_keeps_the_message_and_drops_hydras_extra_lines():
 
 def test_a_traceback_free_line_from_the_installed_script(tmp_path):
     """The console script itself (not only main()): stderr is the one line."""
-    from tests.test_apps import run_app
+    from tests.helpers import run_app
 
     proc = run_app("motionnet-eval", tmp_path, "debug=smoke")
     assert proc.returncode == 2

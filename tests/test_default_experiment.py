@@ -9,7 +9,7 @@ import json
 
 import pytest
 
-from tests.test_apps import run_app
+from tests.helpers import run_app
 
 
 @pytest.mark.slow

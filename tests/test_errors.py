@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 from hydra.core.hydra_config import HydraConfig
 
-from motionnet_pl.schema import ConfigError
-from motionnet_pl.utils.errors import friendly_errors, in_multirun
+from motionnet_pl.config.schema import ConfigError
+from motionnet_pl.errors import friendly_errors, in_multirun
 from tests.helpers import compose_train
 
 

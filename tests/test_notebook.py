@@ -8,8 +8,6 @@ import sys
 import nbformat
 import pytest
 
-from tests.test_tracking import sweep  # noqa: F401 - the shared smoke multirun (fixture)
-
 NOTEBOOKS = __import__("pathlib").Path(__file__).resolve().parents[1] / "notebooks"
 
 

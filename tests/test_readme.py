@@ -68,9 +68,10 @@ def first_job(overrides: list[str], swept: dict) -> list[str]:
 def check_hydra_app(app: str, args: list[str]) -> None:
     from omegaconf import OmegaConf
 
-    from motionnet_pl.callbacks import check_sweep
-    from motionnet_pl.train import compose_config, validate_job_config
-    from motionnet_pl.utils.errors import _compose_as_hydra
+    from motionnet_pl.builders import validate_job_config
+    from motionnet_pl.config.compose import compose_config
+    from motionnet_pl.errors import _compose_as_hydra
+    from motionnet_pl.tracking.sweep import check_sweep
 
     multirun = args[:1] in (["-m"], ["--multirun"])
     overrides = args[1:] if multirun else args
@@ -84,8 +85,9 @@ def check_hydra_app(app: str, args: list[str]) -> None:
 
 
 def check_argparse_tool(tool: str, args: list[str]) -> None:
-    from motionnet_pl import export, predict, vis
     from motionnet_pl.data import cli
+    from motionnet_pl.deploy import export, predict
+    from motionnet_pl.vis import cli as vis
 
     parsers = {
         "motionnet-data": cli._parser,
@@ -97,7 +99,7 @@ def check_argparse_tool(tool: str, args: list[str]) -> None:
         parsers[tool]().parse_args(args)
         return
     assert tool == "motionnet-report", tool
-    from motionnet_pl import report
+    from motionnet_pl.tracking import report
 
     # Its parser lives in main(): parsing passes, then the store is missing here (exit 2).
     assert report.main(args) == 2
@@ -134,9 +136,9 @@ def readme_env(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "my_pkg", pkg)
     monkeypatch.setitem(sys.modules, "my_pkg.losses", mod)
     # Cluster commands name tracking servers that do not exist here: compose, do not connect.
-    import motionnet_pl.callbacks
+    import motionnet_pl.tracking.sweep
 
-    monkeypatch.setattr(motionnet_pl.callbacks, "check_tracking_uri", lambda uri: None)
+    monkeypatch.setattr(motionnet_pl.tracking.sweep, "check_tracking_uri", lambda uri: None)
     return tmp_path
 
 
@@ -188,7 +190,7 @@ EXECUTED = ["motionnet-train experiment=paper_table1 debug=smoke"]
 @pytest.mark.slow  # one smoke run: about a minute on 2 cores
 @pytest.mark.parametrize("command", EXECUTED)
 def test_the_cheap_commands_run_as_written(tmp_path, command):
-    from tests.test_apps import run_app
+    from tests.helpers import run_app
 
     assert any(shlex.join(a) == command for _, a in ALL), f"not in README: {command}"
     args = shlex.split(command)

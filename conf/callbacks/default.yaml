@@ -1,6 +1,6 @@
 model_checkpoint:
   # Lightning's ModelCheckpoint, each file written to a temp name then os.replace'd (fault.py).
-  _target_: motionnet_pl.fault.AtomicModelCheckpoint
+  _target_: motionnet_pl.training.checkpointing.AtomicModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   filename: "epoch{epoch:03d}"
   auto_insert_metric_name: false
@@ -14,7 +14,7 @@ lr_monitor:
   logging_interval: epoch
 bev_figures:
   # Ground truth and prediction side by side (the paper's Figure 5), uploaded to MLflow.
-  _target_: motionnet_pl.callbacks.BEVFigureLogger
+  _target_: motionnet_pl.training.callbacks.BEVFigureLogger
   out_dir: ${paths.output_dir}/figures
   num_val: 2          # figures per validation epoch (0 = off)
   num_test: 4         # figures at test (0 = off)
@@ -23,7 +23,7 @@ bev_figures:
   dpi: 80
 step_checkpoint:
   # last.ckpt every N optimizer steps (atomic), for `ckpt_path=last` after a crash or kill -9.
-  _target_: motionnet_pl.fault.AtomicModelCheckpoint
+  _target_: motionnet_pl.training.checkpointing.AtomicModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   every_n_train_steps: 100
   save_top_k: 0
@@ -31,9 +31,9 @@ step_checkpoint:
   enable_version_counter: false
 rng_state:
   # torch / Python RNG states in each checkpoint, restored on resume.
-  _target_: motionnet_pl.fault.RNGStateCallback
+  _target_: motionnet_pl.training.guards.RNGStateCallback
 nonfinite:
   # A NaN/inf training loss: reported with the batch's clip ids, then skip the step or stop.
-  _target_: motionnet_pl.fault.NonFiniteLossGuard
+  _target_: motionnet_pl.training.guards.NonFiniteLossGuard
   policy: skip          # skip | stop
   max_consecutive: 20   # skips in a row before stopping anyway

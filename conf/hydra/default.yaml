@@ -8,5 +8,5 @@ job:
 callbacks:
   # A multirun is one MLflow parent run; each job's run is its child; a report at the end.
   mlflow_sweep:
-    _target_: motionnet_pl.callbacks.MLflowSweepCallback
+    _target_: motionnet_pl.tracking.sweep.MLflowSweepCallback
     report: true

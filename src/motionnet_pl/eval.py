@@ -10,33 +10,33 @@ import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from motionnet_pl.train import (
-    CONF_DIR,
+from motionnet_pl.builders import (
     build_loggers,
     build_module,
-    evaluate_static,
     print_config,
     report,
     validate_job_config,
 )
-from motionnet_pl.utils.config import register_resolvers
-from motionnet_pl.utils.errors import friendly_errors, run_hydra_app
+from motionnet_pl.config.compose import CONF_DIR
+from motionnet_pl.config.resolvers import register_resolvers
+from motionnet_pl.errors import friendly_errors, run_hydra_app
+from motionnet_pl.evaluation.static import evaluate_static
 
 register_resolvers()
 
 
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Load the checkpoint, test, print and log the table (``MLFLOW_TRACKING_URI`` kept)."""
-    from motionnet_pl.utils.tracking import tracking_env_kept
+    from motionnet_pl.tracking.store import tracking_env_kept
 
     with tracking_env_kept():
         return _evaluate(cfg)
 
 
 def _evaluate(cfg: DictConfig) -> dict[str, Any]:
-    from motionnet_pl.callbacks import BEVFigureLogger
-    from motionnet_pl.checkpoints import apply_checkpoint_config, load_weights
-    from motionnet_pl.utils.tracking import job_overrides, log_config, log_run_metadata
+    from motionnet_pl.checkpoints.loader import apply_checkpoint_config, load_weights
+    from motionnet_pl.tracking.runs import job_overrides, log_config, log_run_metadata
+    from motionnet_pl.training.callbacks import BEVFigureLogger
 
     # The checkpoint's own model, grid, frames, world and postprocess (the command line wins).
     if cfg.get("checkpoint_format", "auto") != "official":

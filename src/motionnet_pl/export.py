@@ -1,180 +1,23 @@
-"""``motionnet-export``: a MotionNet network as TorchScript or ONNX, checked against eager.
+"""Moved: this path works for one release with a DeprecationWarning; the code lives in
+``motionnet_pl.deploy.export``."""
 
-The exported graph takes ``bev [B, T, Z, H, W]`` float32 and returns the tuple
-``(disp [B, 20, 2, H, W], cls [B, 5, H, W], state [B, 2, H, W])`` (the fields of
-``MotionNetOutput``, in that order); BatchNorm is folded into the convolutions first
-(``inference.fold_batchnorm``) unless ``--no-fold-bn``. After writing, the file is loaded back
-(``torch.jit.load`` / onnxruntime) and its outputs compared with the eager fp32 network on a
-random occupancy input; a difference above the tolerance is an error.
+from motionnet_pl.utils.moved import moved_names
 
-    motionnet-export --ckpt model.pth --format onnx --out motionnet.onnx
-    motionnet-export --random-init --format torchscript --out motionnet.pt --grid 64
-"""
-
-from __future__ import annotations
-
-import argparse
-import sys
-from pathlib import Path
-
-import numpy as np
-import torch
-from torch import nn
-
-from motionnet_pl.inference import fold_batchnorm
-from motionnet_pl.utils.errors import ArgumentParser, friendly_errors
-
-FORMATS = ("torchscript", "onnx")
-OUTPUT_NAMES = ("disp", "cls", "state")
-DEFAULT_ATOL = 1e-4
-
-
-class TupleOutput(nn.Module):
-    """``bev -> (disp, cls, state)``: the network with a plain tuple output, for tracing."""
-
-    def __init__(self, net: nn.Module):
-        super().__init__()
-        self.net = net
-
-    def forward(self, bev: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        out = self.net(bev)
-        return out.disp, out.cls, out.state
-
-
-def example_input(
-    num_frames: int = 5, height_bins: int = 13, size: int = 256, batch: int = 1, seed: int = 0
-) -> torch.Tensor:
-    """A random occupancy ``bev [batch, T, Z, size, size]`` (about 1 % of voxels set)."""
-    gen = torch.Generator().manual_seed(seed)
-    shape = (batch, num_frames, height_bins, size, size)
-    return (torch.rand(shape, generator=gen) < 0.01).float()
-
-
-def export_torchscript(net: nn.Module, path: str | Path, example: torch.Tensor) -> Path:
-    """Trace ``TupleOutput(net)`` on ``example`` and save it (``torch.jit.save``)."""
-    path = Path(path)
-    with torch.no_grad():
-        traced = torch.jit.trace(TupleOutput(net).eval(), example, check_trace=False)
-    traced.save(str(path))
-    return path
-
-
-def export_onnx(net: nn.Module, path: str | Path, example: torch.Tensor, opset: int = 17) -> Path:
-    """Export ``TupleOutput(net)`` to ONNX; the input shape, batch included, is ``example``'s
-    (the per-frame folding of the batch and time axes is traced with fixed sizes).
-
-    Uses the TorchScript-based exporter (``dynamo=False``): the graph is a plain conv net and
-    that exporter needs no extra packages.
-    """
-    path = Path(path)
-    with torch.no_grad():
-        torch.onnx.export(
-            TupleOutput(net).eval(),
-            (example,),
-            str(path),
-            input_names=["bev"],
-            output_names=list(OUTPUT_NAMES),
-            opset_version=opset,
-            dynamo=False,
-        )
-    return path
-
-
-def run_exported(path: str | Path, fmt: str, bev: torch.Tensor) -> tuple[np.ndarray, ...]:
-    """Outputs ``(disp, cls, state)`` of an exported file on ``bev``, as numpy arrays."""
-    if fmt == "torchscript":
-        module = torch.jit.load(str(path), map_location="cpu")
-        with torch.no_grad():
-            return tuple(t.numpy() for t in module(bev))
-    if fmt == "onnx":
-        try:
-            import onnxruntime as ort
-        except ImportError as err:
-            raise RuntimeError(
-                "checking an ONNX export needs onnxruntime: pip install 'motionnet-pl[export]'"
-            ) from err
-        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-        return tuple(session.run(list(OUTPUT_NAMES), {"bev": bev.numpy()}))
-    raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
-
-
-def check_export(
-    path: str | Path, fmt: str, net: nn.Module, bev: torch.Tensor, atol: float = DEFAULT_ATOL
-) -> dict[str, float]:
-    """Max absolute difference per output between the exported file and eager ``net`` (fp32,
-    eval mode) on ``bev``; raises ``RuntimeError`` naming the output when one exceeds ``atol``.
-    """
-    net = net.eval()
-    with torch.no_grad():
-        out = net(bev)
-    eager = {"disp": out.disp, "cls": out.cls, "state": out.state}
-    got = dict(zip(OUTPUT_NAMES, run_exported(path, fmt, bev), strict=True))
-    diffs = {}
-    for name in OUTPUT_NAMES:
-        if tuple(got[name].shape) != tuple(eager[name].shape):
-            raise RuntimeError(
-                f"{path}: output {name!r} has shape {list(got[name].shape)}, eager gives "
-                f"{list(eager[name].shape)}"
-            )
-        diffs[name] = float(np.abs(got[name] - eager[name].numpy()).max())
-    bad = {k: v for k, v in diffs.items() if not v <= atol}
-    if bad:
-        raise RuntimeError(f"{path}: exported {fmt} differs from eager by more than {atol}: {bad}")
-    return diffs
-
-
-def export(
-    net: nn.Module,
-    out: str | Path,
-    fmt: str,
-    example: torch.Tensor,
-    fold_bn: bool = True,
-    atol: float = DEFAULT_ATOL,
-) -> dict[str, float]:
-    """Write ``net`` (folded unless ``fold_bn`` is False) as ``fmt`` to ``out`` and check it
-    against eager ``net`` on ``example``; returns the max absolute difference per output."""
-    if fmt not in FORMATS:
-        raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
-    net = net.eval()
-    prepared = fold_batchnorm(net) if fold_bn else net
-    writer = export_torchscript if fmt == "torchscript" else export_onnx
-    writer(prepared, out, example)
-    return check_export(out, fmt, net, example, atol)
-
-
-def load_network(ckpt: str | None) -> nn.Module:
-    """The network ``ckpt`` was trained with, its weights loaded (``checkpoints.load_network``:
-    any backbone of ours from the config the checkpoint carries, or the authors' files), or
-    the release's architecture randomly initialised when ``ckpt`` is None."""
-    from motionnet_pl.checkpoints import load_network as load
-
-    return load(ckpt).net
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = ArgumentParser(prog="motionnet-export", description=__doc__.split("\n\n")[0])
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--ckpt", help="checkpoint: the authors' .pth or our Lightning .ckpt")
-    src.add_argument("--random-init", action="store_true", help="random weights (a smoke test)")
-    p.add_argument("--format", choices=FORMATS, default="onnx")
-    p.add_argument("--out", required=True, help="output file (.onnx or .pt)")
-    p.add_argument("--grid", type=int, default=256, help="H = W of the example input, cells")
-    p.add_argument("--no-fold-bn", action="store_true", help="export BatchNorm as it is")
-    p.add_argument("--atol", type=float, default=DEFAULT_ATOL, help="check tolerance")
-    return p
-
-
-@friendly_errors
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    net = load_network(None if args.random_init else args.ckpt)
-    backbone = net.backbone
-    example = example_input(backbone.num_frames, backbone.in_channels, args.grid)
-    diffs = export(net, args.out, args.format, example, not args.no_fold_bn, args.atol)
-    worst = ", ".join(f"{k} {v:.2e}" for k, v in diffs.items())
-    print(f"wrote {args.out} ({args.format}); max |exported - eager|: {worst}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+__getattr__ = moved_names(
+    __name__,
+    {
+        "DEFAULT_ATOL": "motionnet_pl.deploy.export",
+        "FORMATS": "motionnet_pl.deploy.export",
+        "OUTPUT_NAMES": "motionnet_pl.deploy.export",
+        "TupleOutput": "motionnet_pl.deploy.export",
+        "build_parser": "motionnet_pl.deploy.export",
+        "check_export": "motionnet_pl.deploy.export",
+        "example_input": "motionnet_pl.deploy.export",
+        "export": "motionnet_pl.deploy.export",
+        "export_onnx": "motionnet_pl.deploy.export",
+        "export_torchscript": "motionnet_pl.deploy.export",
+        "load_network": "motionnet_pl.deploy.export",
+        "main": "motionnet_pl.deploy.export",
+        "run_exported": "motionnet_pl.deploy.export",
+    },
+)

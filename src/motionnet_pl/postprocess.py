@@ -1,50 +1,11 @@
-"""Jitter suppression of the predicted motion at inference (SPEC section 3)."""
+"""Moved: this path works for one release with a DeprecationWarning; the code lives in
+``motionnet_pl.models.postprocess``."""
 
-from __future__ import annotations
+from motionnet_pl.utils.moved import moved_names
 
-import torch
-
-
-def suppress_jitter(
-    abs_disp: torch.Tensor,
-    cls_logits: torch.Tensor,
-    state_logits: torch.Tensor | None = None,
-    use_class: bool = True,
-    use_state: bool = True,
-    min_norm: float | None = 0.2,
-) -> torch.Tensor:
-    """Zero the motion, at all steps, of cells whose prediction is most likely jitter.
-
-    Args:
-        abs_disp: [B, S, 2, H, W] predicted absolute displacements, metres (S = 20 steps).
-        cls_logits: [B, C, H, W] class logits; with ``use_class`` cells whose argmax is 0
-            (background) are zeroed.
-        state_logits: [B, 2, H, W] motion-state logits or None; with ``use_state`` and logits
-            given, cells whose argmax is 0 (static) are zeroed. None skips this rule (models
-            without a state head).
-        min_norm: cells whose displacement norm at the last step (1 s) is <= ``min_norm``
-            metres are zeroed; None disables this rule.
-
-    Returns:
-        A new [B, S, 2, H, W] tensor; the inputs are not modified.
-    """
-    if abs_disp.dim() != 5 or abs_disp.shape[2] != 2:
-        raise ValueError(f"abs_disp must be [B, S, 2, H, W], got shape {list(abs_disp.shape)}")
-    b, _, _, h, w = abs_disp.shape
-    if cls_logits.dim() != 4 or (cls_logits.shape[0], *cls_logits.shape[2:]) != (b, h, w):
-        raise ValueError(
-            f"cls_logits must be [{b}, C, {h}, {w}] to match abs_disp, got {list(cls_logits.shape)}"
-        )
-    if state_logits is not None and tuple(state_logits.shape) != (b, 2, h, w):
-        raise ValueError(
-            f"state_logits must be [{b}, 2, {h}, {w}] to match abs_disp, "
-            f"got {list(state_logits.shape)}"
-        )
-    keep = torch.ones((b, h, w), dtype=torch.bool, device=abs_disp.device)
-    if use_class:
-        keep &= cls_logits.argmax(dim=1) != 0
-    if use_state and state_logits is not None:
-        keep &= state_logits.argmax(dim=1) != 0
-    if min_norm is not None:
-        keep &= torch.linalg.vector_norm(abs_disp[:, -1], dim=1) > min_norm
-    return torch.where(keep[:, None, None], abs_disp, abs_disp.new_zeros(()))
+__getattr__ = moved_names(
+    __name__,
+    {
+        "suppress_jitter": "motionnet_pl.models.postprocess",
+    },
+)

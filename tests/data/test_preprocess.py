@@ -18,11 +18,13 @@ import pytest
 from motionnet_pl.data import cache
 from motionnet_pl.data.bev import occupancy
 from motionnet_pl.data.cache import CacheError
+from motionnet_pl.data.cache_index import load_cache
 from motionnet_pl.data.cli import main as cli_main
+from motionnet_pl.data.clips import clip_indices, scene_instance_ids
 from motionnet_pl.data.geometry import transform_points
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.nuscenes import NuScenesReader, PointCloudError
-from motionnet_pl.data.preprocess import clip_indices, load_cache, preprocess, scene_instance_ids
+from motionnet_pl.data.preprocess import preprocess
 from motionnet_pl.data.synth import generate_dataset
 
 GRID = Grid(x_range=(-16, 16), y_range=(-16, 16))  # H = W = 128, Z = 13
@@ -384,7 +386,7 @@ def test_unknown_category_dropping_every_clip_is_an_error_with_a_switch(
 def test_an_input_grid_too_large_for_the_machine_is_refused_before_any_write(
     root, tmp_path, capsys, monkeypatch
 ):
-    import motionnet_pl.schema as schema
+    import motionnet_pl.config.schema as schema
 
     # --grid-crop 16: 128 x 128 x 13 cells, 5 frames: 2 * 5 * 13 * 16384 = 2,129,920 bytes.
     monkeypatch.setattr(schema, "machine_memory_bytes", lambda: 2_000_000)

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 import torch
 
+from motionnet_pl.data.clips import ClipSettings
 from motionnet_pl.data.datamodule import cache_variant_name
 from motionnet_pl.data.dataset import ClipDataset, collate
 from motionnet_pl.data.grid import Grid
-from motionnet_pl.data.preprocess import ClipSettings, preprocess
+from motionnet_pl.data.preprocess import preprocess
 from motionnet_pl.data.representation import (
     cap_points,
     dequantise_points,

@@ -174,8 +174,9 @@ def test_mlflow_artifacts_go_to_a_file_uri_artifact_location(tmp_path):
     from hydra.core.global_hydra import GlobalHydra
     from hydra.utils import instantiate
 
-    from motionnet_pl.train import CONF_DIR
-    from motionnet_pl.utils.tracking import check_tracking_uri, log_artifact
+    from motionnet_pl.config.compose import CONF_DIR
+    from motionnet_pl.tracking.runs import log_artifact
+    from motionnet_pl.tracking.store import check_tracking_uri
 
     store = tmp_path / "artifact-store"
     GlobalHydra.instance().clear()
@@ -203,7 +204,7 @@ def test_mlflow_artifacts_go_to_a_file_uri_artifact_location(tmp_path):
 
 
 def test_load_cache_reads_a_file_uri_cache_and_checks_its_config(tmp_path):
-    from motionnet_pl.data.preprocess import load_cache
+    from motionnet_pl.data.cache_index import load_cache
 
     small_cache(tmp_path)
     uri = tmp_path.as_uri()

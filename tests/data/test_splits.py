@@ -9,10 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from motionnet_pl.config.schema import ConfigError
 from motionnet_pl.data import preprocess as pp
+from motionnet_pl.data import splits
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.nuscenes import NuScenesReader
-from motionnet_pl.schema import ConfigError
 from tests.fixtures.mini_nuscenes import write_mini_nuscenes
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data" / "release_split.json"
@@ -38,7 +39,7 @@ def _trainval_root(tmp_path: Path, n: int = 850, real_at: int = 5) -> tuple[Path
 
 
 def test_the_packaged_release_split_is_the_shared_one():
-    ours = pp.release_split_indices()
+    ours = splits.release_split_indices()
     assert [len(ours[k]) for k in ("train", "val", "test")] == [500, 100, 250]
     assert sorted(sum(ours.values(), [])) == list(range(850))
     if SHARED.is_file():
@@ -48,18 +49,18 @@ def test_the_packaged_release_split_is_the_shared_one():
 def test_release_indices_resolve_in_scene_json_order(tmp_path):
     root, names = _trainval_root(tmp_path)
     assert names != sorted(names)
-    got = pp.resolve_splits(root, None, "release")
-    for split, indices in pp.release_split_indices().items():
+    got = splits.resolve_splits(root, None, "release")
+    for split, indices in splits.release_split_indices().items():
         assert got[split] == [names[i] for i in indices]
     # Not what the index would name in a name-sorted table.
-    first = pp.release_split_indices()["train"][0]
+    first = splits.release_split_indices()["train"][0]
     assert got["train"][0] != f"scene-{first:04d}"
 
 
 def test_preprocess_records_the_split_and_builds_the_indexed_scenes(tmp_path, monkeypatch):
     root, names = _trainval_root(tmp_path)
     monkeypatch.setattr(
-        pp, "release_split_indices", lambda: {"train": [5], "val": [3], "test": [4]}
+        splits, "release_split_indices", lambda: {"train": [5], "val": [3], "test": [4]}
     )
     manifest = pp.preprocess(
         root, tmp_path / "cache", grid=GRID, split="release", progress=False, **SHORT
@@ -84,12 +85,12 @@ def test_bad_split_input_is_one_clear_line_before_any_work(tmp_path):
     assert not out.exists() or not any(out.rglob("*"))
     small, _ = _trainval_root(tmp_path / "small", n=20, real_at=0)
     with pytest.raises(ConfigError, match="indices go up to 849 but .*scene.json has 20 scenes"):
-        pp.resolve_splits(small, None, "release", NuScenesReader(small))
+        splits.resolve_splits(small, None, "release", NuScenesReader(small))
 
 
 def test_a_split_name_in_config_is_checked_by_the_schema():
-    from motionnet_pl.schema import validate_config
-    from motionnet_pl.train import compose_config
+    from motionnet_pl.config.compose import compose_config
+    from motionnet_pl.config.schema import validate_config
 
     assert compose_config("train", "data=nuscenes").data.split == "release"
     assert compose_config("train").data.split == "auto"

@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from motionnet_pl.data.cache_index import build_config
+from motionnet_pl.data.clips import ClipSettings
 from motionnet_pl.data.geometry import transform_points
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.nuscenes import NuScenesReader
-from motionnet_pl.data.preprocess import ClipSettings, build_config, preprocess
+from motionnet_pl.data.preprocess import preprocess
 from motionnet_pl.data.sync import pose_error, register, relative_gt, resolve_sync
 from motionnet_pl.data.synth import generate_dataset
 

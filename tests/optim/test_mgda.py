@@ -12,13 +12,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from motionnet_pl.losses.terms import ClassificationLoss, MotionLoss, StateLoss
+from motionnet_pl.models.backbones.stpn import STPN
 from motionnet_pl.models.heads import MotionNetHeads
 from motionnet_pl.models.motionnet import MotionNet
 from motionnet_pl.models.static import StaticModel
-from motionnet_pl.models.stpn import STPN
-from motionnet_pl.module import MotionNetModule
 from motionnet_pl.optim.mgda import MGDA, gradient_normalizers, min_norm_two, min_norm_weights
-from tests.test_module import tiny_batch
+from motionnet_pl.training.module import MotionNetModule
+from tests.helpers import tiny_batch
 
 
 def gram(vectors: torch.Tensor) -> torch.Tensor:

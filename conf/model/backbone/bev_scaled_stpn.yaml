@@ -4,7 +4,7 @@
 defaults:
   - stpn@backbone
   - _self_
-_target_: motionnet_pl.models.encoders.InputAdapter
+_target_: motionnet_pl.models.backbones.encoders.InputAdapter
 backbone:
   _partial_: true
 grid: ${data.grid}

@@ -3,7 +3,7 @@ defaults:
   - bev_scaled_stpn
   - _self_
 encoder:
-  _target_: motionnet_pl.models.encoders.PillarEncoder
+  _target_: motionnet_pl.models.backbones.encoders.PillarEncoder
   grid: ${data.grid}
   input_voxel_scale: ${data.input_voxel_scale}
   channels: 32

@@ -3,5 +3,5 @@ defaults:
   - stpn
   - _self_
 block:
-  _target_: motionnet_pl.models.temporal.C3DBlock
+  _target_: motionnet_pl.models.backbones.temporal.C3DBlock
   _partial_: true

@@ -4,5 +4,5 @@ defaults:
   - stpn
   - _self_
 block:
-  _target_: motionnet_pl.models.temporal.S3DBlock
+  _target_: motionnet_pl.models.backbones.temporal.S3DBlock
   _partial_: true

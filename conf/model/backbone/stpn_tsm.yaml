@@ -4,5 +4,5 @@ defaults:
   - stpn
   - _self_
 block:
-  _target_: motionnet_pl.models.temporal.TSMBlock
+  _target_: motionnet_pl.models.backbones.temporal.TSMBlock
   _partial_: true

@@ -4,7 +4,7 @@ defaults:
   - bev_scaled_stpn
   - _self_
 encoder:
-  _target_: motionnet_pl.models.encoders.VoxelEncoder
+  _target_: motionnet_pl.models.backbones.encoders.VoxelEncoder
   grid: ${data.grid}
   input_voxel_scale: ${data.input_voxel_scale}
   hidden_channels: 16

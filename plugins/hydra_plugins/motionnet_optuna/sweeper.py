@@ -178,7 +178,7 @@ class OptunaSweeper(Sweeper):
     @staticmethod
     def check_config(config: DictConfig) -> None:
         """Refuse a search that cannot run, from the composed master config alone (called
-        before the sweep starts, where the app does: motionnet_pl.callbacks.check_sweep)."""
+        before the sweep starts, where the app does: motionnet_pl.tracking.sweep.check_sweep)."""
         params = config.hydra.sweeper.get("params")
         params = OmegaConf.to_container(params) if OmegaConf.is_config(params) else {}
         arguments = [str(o) for o in config.hydra.overrides.task]

@@ -7,7 +7,7 @@ import json
 import sys
 
 from motionnet_pl.data.grid import Grid
-from motionnet_pl.utils.errors import ArgumentParser
+from motionnet_pl.errors import ArgumentParser
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -141,7 +141,7 @@ def _print_counts(manifest: dict) -> None:
 
 
 def _info(args) -> None:
-    from motionnet_pl.data.preprocess import load_cache
+    from motionnet_pl.data.cache_index import load_cache
 
     manifest = load_cache(args.cache)
     cfg = manifest["config"]

@@ -9,10 +9,12 @@ import torch
 from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 from torch.utils.data import DataLoader
 
+from motionnet_pl.data.cache_index import load_cache
+from motionnet_pl.data.clips import ClipSettings
 from motionnet_pl.data.dataset import ClipDataset, collate
 from motionnet_pl.data.grid import Grid
-from motionnet_pl.data.preprocess import ClipSettings, load_cache, preprocess
-from motionnet_pl.fault import ResumableDataLoader
+from motionnet_pl.data.preprocess import preprocess
+from motionnet_pl.data.sampler import ResumableDataLoader
 from motionnet_pl.utils.locks import file_lock
 
 

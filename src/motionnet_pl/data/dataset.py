@@ -28,8 +28,8 @@ from torch.utils.data import Dataset
 
 from motionnet_pl.data import cache
 from motionnet_pl.data.cache import CacheError
+from motionnet_pl.data.cache_index import load_cache
 from motionnet_pl.data.grid import Grid
-from motionnet_pl.data.preprocess import load_cache
 from motionnet_pl.data.representation import point_tensor
 from motionnet_pl.data.targets import densify_targets
 

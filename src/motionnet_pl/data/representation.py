@@ -3,7 +3,7 @@ points that the voxel (VoxelNet-style) and pillar (PointPillars-style) encoders 
 
 The target grid (``Grid``, SPEC section 1) never changes; the *input grid* has the same crop and
 voxel size ``grid.voxel_size * input_voxel_scale``. The network maps the input grid onto the
-target grid (``motionnet_pl.models.encoders.InputAdapter``): a finer x/y input by space-to-depth
+target grid (``models.backbones.encoders.InputAdapter``): a finer x/y input by space-to-depth
 (the paper: "reshape the subdivided voxels into a binary vector for each dx x dy region"), a
 coarser one by nearest upsampling; the x/y ratio must therefore be an integer or its inverse.
 

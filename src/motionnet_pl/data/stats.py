@@ -184,8 +184,9 @@ def static_model_stats(
     import torch
 
     from motionnet_pl.data.dataset import ClipDataset
-    from motionnet_pl.data.preprocess import preprocess, resolve_splits
-    from motionnet_pl.metrics import MotionNetMetrics
+    from motionnet_pl.data.preprocess import preprocess
+    from motionnet_pl.data.splits import resolve_splits
+    from motionnet_pl.evaluation.metrics import MotionNetMetrics
 
     test = resolve_splits(root, None).get("test", [])
     if max_test_scenes is not None:

@@ -1,0 +1,244 @@
+"""Checkpoints: the config they carry, and loading their networks and weights.
+
+Our Lightning checkpoints carry the run's resolved config under ``CONFIG_KEY`` as plain data
+(``checkpoint_config``: model, data settings, postprocess, metrics, the code version), so that
+``load_network`` rebuilds the network a checkpoint was trained with, any backbone included;
+the authors' files (``models.official``) hold the release's MotionNet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+CONFIG_KEY = "motionnet_config"
+# The data settings a network depends on (the rest of ``data`` says where data lives).
+DATA_KEYS = (
+    "grid",
+    "num_frames",
+    "frame_spacing",
+    "future_steps",
+    "ego_compensation",
+    "sync",
+    "representation",
+    "input_voxel_scale",
+    "max_points",
+)
+# Also carried, so that an evaluation sees the run's world: the synthetic world's settings and
+# the scene split (the dataset root and cache folders follow from them or are machine paths).
+WORLD_KEYS = ("synthetic", "split")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, foreign, or of another architecture."""
+
+
+def _read(path: Path) -> Any:
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - any unpickling refusal or corrupt zip
+        raise CheckpointError(
+            f"{path}: not a readable weights-only checkpoint ({type(err).__name__}: "
+            f"{str(err).splitlines()[0][:200]})"
+        ) from None
+
+
+def describe_mismatch(expected: dict[str, torch.Tensor], got: dict[str, Any], limit: int = 5):
+    """A readable list of missing / unexpected keys and shape differences."""
+    missing = [k for k in expected if k not in got]
+    unexpected = [k for k in got if k not in expected]
+    shapes = [
+        f"{k}: checkpoint {tuple(got[k].shape)} vs model {tuple(v.shape)}"
+        for k, v in expected.items()
+        if k in got and hasattr(got[k], "shape") and tuple(got[k].shape) != tuple(v.shape)
+    ]
+    parts = []
+    for label, items in (("missing", missing), ("unexpected", unexpected), ("shape", shapes)):
+        if items:
+            more = f" (+{len(items) - limit} more)" if len(items) > limit else ""
+            parts.append(f"{len(items)} {label}: {', '.join(items[:limit])}{more}")
+    return "; ".join(parts)
+
+
+def load_weights(module: torch.nn.Module, path: str | Path, fmt: str = "auto") -> str:
+    """Load a checkpoint into ``module`` (a MotionNetModule); returns the format used.
+
+    ``fmt``: ``lightning`` (a dict with ``state_dict``), ``official`` (the authors' release,
+    a dict with ``model_state_dict``, or from its MGDA scripts ``encoder_state_dict`` and
+    ``head_state_dict``) or ``auto``.
+    """
+    path = Path(path)
+    if fmt not in ("auto", "lightning", "official"):
+        raise CheckpointError(f"checkpoint_format={fmt!r}: expected auto, lightning or official")
+    if fmt in ("auto", "official"):
+        from motionnet_pl.checkpoints.official import is_official_checkpoint
+
+        obj = _read(path)
+        if is_official_checkpoint(obj):
+            fmt = "official"
+        elif fmt == "official":
+            raise CheckpointError(
+                f"{path}: not an official checkpoint (no 'model_state_dict', nor the MGDA "
+                "scripts' 'encoder_state_dict' and 'head_state_dict')"
+            )
+    else:
+        obj = _read(path)
+    if fmt == "official":
+        from motionnet_pl.checkpoints.official import load_official_checkpoint
+
+        net = load_official_checkpoint(path)
+        state = {f"net.{k}": v for k, v in net.state_dict().items()}
+    else:
+        if not isinstance(obj, dict) or "state_dict" not in obj:
+            keys = list(obj)[:5] if isinstance(obj, dict) else type(obj).__name__
+            raise CheckpointError(
+                f"{path}: foreign checkpoint: expected a Lightning checkpoint with 'state_dict' "
+                f"or an official one with 'model_state_dict', found {keys}"
+            )
+        state = obj["state_dict"]
+        fmt = "lightning"
+    expected = module.state_dict()
+    problems = describe_mismatch(expected, state)
+    if problems:
+        raise CheckpointError(f"{path}: checkpoint of another architecture: {problems}")
+    module.load_state_dict(state)
+    return fmt
+
+
+def checkpoint_config(cfg: Any) -> dict[str, Any]:
+    """The plain-data config a checkpoint carries: the resolved ``model``, ``postprocess`` and
+    ``metrics`` groups, the data settings of ``DATA_KEYS`` and the code version."""
+    from omegaconf import OmegaConf
+
+    import motionnet_pl
+    from motionnet_pl.tracking.runs import git_commit
+
+    def plain(node: Any) -> Any:
+        return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+    data = cfg.get("data") or {}
+    return {
+        "model": plain(cfg.get("model")),
+        "data": {k: plain(data[k]) for k in DATA_KEYS + WORLD_KEYS if k in data},
+        "postprocess": plain(cfg.get("postprocess")),
+        "metrics": plain(cfg.get("metrics")),
+        "code_version": {"package": motionnet_pl.__version__, "git": git_commit()},
+    }
+
+
+@dataclass
+class LoadedNetwork:
+    """A network built from a checkpoint: ``net`` (eval mode, CPU), the ``config`` it carried
+    (``checkpoint_config``; None for the authors' files and older checkpoints) and ``fmt``
+    (``lightning``, ``official`` or ``random``)."""
+
+    net: nn.Module
+    config: dict[str, Any] | None
+    fmt: str
+
+
+def read_checkpoint(path: str | Path) -> Any:
+    """A checkpoint file read with ``weights_only=True``; ``CheckpointError`` if it cannot be."""
+    return _read(Path(path))
+
+
+def load_network(path: str | Path | None, model_cfg: Any | None = None) -> LoadedNetwork:
+    """The network ``path`` was trained with, its weights loaded (``path`` None: the release's
+    architecture, randomly initialised).
+
+    Lightning checkpoints are rebuilt from the model config they carry (any backbone in
+    ``conf/model``, a plugin's included); ``model_cfg`` (a ``_target_`` mapping) wins over it,
+    and is the way to load an older checkpoint without one. The authors' files give the
+    release's MotionNet. Raises ``CheckpointError`` naming what the file holds when the
+    weights do not fit the network.
+    """
+    from motionnet_pl.checkpoints.official import (
+        build_official_architecture,
+        is_official_checkpoint,
+        load_official_checkpoint,
+    )
+
+    if path is None:
+        return LoadedNetwork(build_official_architecture().eval(), None, "random")
+    path = Path(path)
+    obj = _read(path)
+    if is_official_checkpoint(obj):
+        return LoadedNetwork(load_official_checkpoint(path), None, "official")
+    if not isinstance(obj, dict) or "state_dict" not in obj:
+        keys = list(obj)[:5] if isinstance(obj, dict) else type(obj).__name__
+        raise CheckpointError(
+            f"{path}: foreign checkpoint: expected a Lightning checkpoint with 'state_dict' "
+            f"or an official one with 'model_state_dict', found {keys}"
+        )
+    carried = obj.get(CONFIG_KEY)
+    state = {k[len("net.") :]: v for k, v in obj["state_dict"].items() if k.startswith("net.")}
+    if model_cfg is None and carried is not None:
+        model_cfg = carried.get("model")
+    if model_cfg is None:
+        net, what = build_official_architecture(), "the release's MotionNet"
+    else:
+        from hydra.utils import instantiate
+
+        net, what = instantiate(model_cfg), _target_name(model_cfg)
+    problems = describe_mismatch(net.state_dict(), state)
+    if problems:
+        hint = (
+            ""
+            if carried is not None or model_cfg is not None
+            else " (the file holds no config, an older checkpoint: pass its model config)"
+        )
+        raise CheckpointError(f"{path}: its weights do not fit {what}: {problems}{hint}")
+    net.load_state_dict(state)
+    return LoadedNetwork(net.eval(), carried, "lightning")
+
+
+def _target_name(model_cfg: Any) -> str:
+    target = model_cfg.get("_target_", "?") if hasattr(model_cfg, "get") else "?"
+    backbone = model_cfg.get("backbone") if hasattr(model_cfg, "get") else None
+    inner = backbone.get("_target_") if hasattr(backbone, "get") else None
+    return f"{target}" + (f" with backbone {inner}" if inner else "")
+
+
+def apply_checkpoint_config(cfg: Any, path: str | Path, overrides: list[str]) -> bool:
+    """Set ``cfg``'s model, data settings, postprocess and metrics to those the checkpoint at
+    ``path`` carries (``checkpoint_config``), so that ``motionnet-eval ckpt_path=X`` tests X as
+    its run was built. What ``overrides`` (the command line) sets itself wins, except the data
+    settings the network was trained on (``DATA_KEYS``): another value there is refused by
+    name. Returns False (``cfg`` unchanged) for a file without a config (the authors' files,
+    older checkpoints).
+    """
+    from omegaconf import OmegaConf
+
+    from motionnet_pl.config.schema import ConfigError
+
+    obj = read_checkpoint(path)
+    carried = obj.get(CONFIG_KEY) if isinstance(obj, dict) else None
+    if not carried:
+        return False
+    given = {o.lstrip("+~").split("=", 1)[0] for o in overrides}
+
+    def overridden(key: str) -> bool:
+        return any(g == key or g.startswith(key + ".") or g.startswith(key + "/") for g in given)
+
+    for key, value in (carried.get("data") or {}).items():
+        if not overridden(f"data.{key}"):
+            cfg.data[key] = value
+            continue
+        asked = cfg.data.get(key)
+        asked = OmegaConf.to_container(asked, resolve=True) if OmegaConf.is_config(asked) else asked
+        if key in DATA_KEYS and asked != value:
+            raise ConfigError(
+                f"config data.{key}={asked}: the checkpoint {path} was trained with "
+                f"data.{key}={value}; leave it out to evaluate with the checkpoint's"
+            )
+    for group in ("model", "postprocess", "metrics"):
+        if carried.get(group) is None or overridden(group):
+            continue
+        cfg[group] = carried[group]
+    return True

@@ -1,0 +1,516 @@
+"""Structured configs: dataclass schemas of the data, grid, model, loss and optim groups.
+
+``validate_config(cfg)`` runs at the start of ``motionnet-train`` / ``motionnet-eval`` and checks
+the composed config against these schemas before anything is built or written:
+
+- an unknown key (one that neither the schema nor, for a ``_target_`` node, the target's
+  constructor knows), a wrong type, an out-of-range value are refused with the key's full path
+  and the expected value, as ``ConfigError("config data.num_frames=9: expected an int in 2..7")``;
+- cross-field rules: the x/y crop is a whole number of voxels, the backbone's frames and height
+  channels match the data, STPN needs H and W divisible by 16, ``metrics.border`` leaves cells
+  to evaluate, and the grid's estimated memory need (``estimate_memory_bytes``) fits the
+  machine's memory.
+
+The schemas are dataclasses (the types and bounds of the fields code reads); a ``_target_`` node
+also accepts every keyword its target takes, so a new constructor argument needs no schema edit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import math
+import os
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+
+class ConfigError(ValueError):
+    """A composed config that breaks a schema; the message names the key path."""
+
+
+# ---------------------------------------------------------------------------------- schemas
+# Field metadata: ``ge`` / ``gt`` / ``le`` bounds, ``choices``, ``length`` for lists.
+def _f(default: Any = dataclasses.MISSING, **meta: Any) -> Any:
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass
+class GridSchema:
+    """``data.grid``: crop (m, strict bounds) and voxel size (m)."""
+
+    _target_: str = "motionnet_pl.data.grid.Grid"
+    x_range: list[float] = _f([-32.0, 32.0], length=2)
+    y_range: list[float] = _f([-32.0, 32.0], length=2)
+    z_range: list[float] = _f([-3.0, 2.0], length=2)
+    voxel_size: list[float] = _f([0.25, 0.25, 0.4], length=3, gt=0)
+
+
+@dataclass
+class SyntheticSchema:
+    """``data.synthetic``: keyword arguments of ``synth.generate_dataset``."""
+
+    num_scenes: int = _f(12, ge=1)
+    seed: int = 0
+    duration_s: float = _f(20.0, gt=0)
+    workers: int = _f(1, ge=1)
+    # synth.config.WorldConfig as a dict; its keys, categories and weights are checked there.
+    world: dict[str, Any] | None = None
+
+
+@dataclass
+class DataSchema:
+    """``data``: the DataModule (dataset root, cache, clip settings, loaders)."""
+
+    _target_: str = "motionnet_pl.data.datamodule.MotionNetDataModule"
+    root: str | None = None
+    cache_dir: str = ""
+    synthetic: SyntheticSchema | None = None
+    grid: GridSchema = field(default_factory=GridSchema)
+    num_frames: int = _f(5, ge=2, le=7)
+    frame_spacing: int = _f(4, ge=1)
+    future_steps: int = _f(20, ge=1)
+    ego_compensation: bool = True
+    workers: int = _f(1, ge=1)
+    batch_size: int = _f(8, ge=1)
+    eval_batch_size: int = _f(1, ge=1)
+    num_workers: int = _f(0, ge=0)
+    pin_memory: bool = False
+    persistent_workers: bool = False
+    pairs: bool = False
+    split: str = _f("auto", choices=("auto", "release", "devkit", "root"))
+    train_clips: str = _f("all", choices=("all", "keyframes"))
+    limit_clips: int | None = _f(None, ge=1)
+    on_error: str = _f("skip", choices=("skip", "raise"))
+    on_bad_clip: str = _f("raise", choices=("skip", "raise"))
+    strict_categories: bool = True
+
+
+@dataclass
+class BackboneSchema:
+    """``model.backbone``: any backbone; ``in_channels`` = Z cells, ``num_frames`` = T."""
+
+    _target_: str = ""
+    in_channels: int = _f(13, ge=1)
+    num_frames: int = _f(5, ge=2, le=7)
+
+
+@dataclass
+class HeadsSchema:
+    """``model.heads``: the three heads on the backbone's feature map."""
+
+    _target_: str = ""
+    in_channels: int = _f(32, ge=1)
+    num_classes: int = _f(5, ge=2)
+    num_states: int = _f(2, ge=2)
+    future_steps: int = _f(20, ge=1)
+
+
+@dataclass
+class ModelSchema:
+    """``model``: a network; MotionNet = backbone + heads."""
+
+    _target_: str = ""
+    backbone: BackboneSchema | None = None
+    heads: HeadsSchema | None = None
+
+
+@dataclass
+class LossTermSchema:
+    """``loss.terms.<name>``: one term; ``weight`` multiplies it in the sum."""
+
+    _target_: str = ""
+    weight: float = _f(1.0, ge=0)
+    class_weights: list[float] | None = _f(None, length=5, ge=0)
+    state_weights: list[float] | None = _f(None, length=2, ge=0)
+
+
+@dataclass
+class LossSchema:
+    """``loss``: the terms, name -> term (null drops a term)."""
+
+    terms: dict[str, LossTermSchema | None] = field(default_factory=dict)
+
+
+@dataclass
+class OptimizerSchema:
+    """``optim.optimizer``: a ``torch.optim`` partial."""
+
+    _target_: str = "torch.optim.Adam"
+    _partial_: bool = True
+    lr: float = _f(0.0016, gt=0)
+    weight_decay: float = _f(0.0, ge=0)
+
+
+@dataclass
+class SchedulerSchema:
+    """``optim.scheduler``: an LR scheduler partial (epochs)."""
+
+    _target_: str = "motionnet_pl.optim.schedule.multistep_lr"
+    _partial_: bool = True
+    milestones: list[int] = _f([10, 20, 30, 40], ge=1, increasing=True)
+    gamma: float = _f(0.5, gt=0, le=1)
+    timing: str = _f("lightning", choices=("lightning", "release"))
+
+
+@dataclass
+class OptimSchema:
+    """``optim``: optimizer and LR schedule."""
+
+    optimizer: OptimizerSchema = field(default_factory=OptimizerSchema)
+    scheduler: SchedulerSchema | None = None
+    mgda: dict[str, Any] | None = None
+
+
+@dataclass
+class InferenceSchema:
+    """``speed.inference``: ``compile_for_inference`` arguments used by the test loop."""
+
+    precision: str = _f("fp32", choices=("fp32", "bf16"))
+    backend: str | None = "inductor"
+    channels_last: bool = True
+    fold_bn: bool = True
+    compile: bool = True
+    frame_by_frame: bool = False
+
+
+@dataclass
+class SpeedSchema:
+    """``speed``: training and evaluation speed switches of ``MotionNetModule``."""
+
+    channels_last: bool = False
+    compile: bool | dict[str, Any] = False
+    inference: InferenceSchema | None = None
+
+
+# Which weights the test after training uses: the last epoch's (the release) or the best on val.
+TEST_CHECKPOINTS = ("last", "best")
+
+GROUP_SCHEMAS: dict[str, type] = {
+    "data": DataSchema,
+    "model": ModelSchema,
+    "loss": LossSchema,
+    "optim": OptimSchema,
+    "speed": SpeedSchema,
+}
+
+
+# ------------------------------------------------------------------------------- checking
+def _describe(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        return " or ".join(_describe(a) for a in args)
+    if origin is list:
+        return f"a list of {_describe(args[0])}" if args else "a list"
+    if origin is dict:
+        return "a mapping"
+    if dataclasses.is_dataclass(tp):
+        return "a mapping"
+    return {type(None): "null"}.get(tp, getattr(tp, "__name__", str(tp)))
+
+
+def _fmt(value: Any) -> str:
+    return repr(value) if isinstance(value, str) else str(value).replace(" ", "")
+
+
+def _fail(path: str, value: Any, expected: str) -> None:
+    raise ConfigError(f"config {path}={_fmt(value)}: expected {expected}")
+
+
+def _target_params(target: Any) -> set[str] | None:
+    """Keyword names a ``_target_`` takes; None when it takes ``**kwargs`` or cannot be read."""
+    from hydra._internal.utils import _locate
+
+    try:
+        obj = _locate(str(target))
+        sig = inspect.signature(obj)
+    except Exception:  # noqa: BLE001 - instantiate reports an unknown target with its own message
+        return None
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values()):
+        return None
+    return {n for n, p in sig.parameters.items() if p.kind is not inspect.Parameter.VAR_POSITIONAL}
+
+
+def _check_bounds(path: str, value: Any, meta: Mapping[str, Any]) -> None:
+    items = value if isinstance(value, list) else [value]
+    nums = [v for v in items if isinstance(v, int | float) and not isinstance(v, bool)]
+    if "ge" in meta and "le" in meta and any(not meta["ge"] <= v <= meta["le"] for v in nums):
+        _fail(path, value, f"a value in {meta['ge']}..{meta['le']}")
+    for key, ok, word in (
+        ("ge", lambda v, b: v >= b, ">="),
+        ("gt", lambda v, b: v > b, ">"),
+        ("le", lambda v, b: v <= b, "<="),
+    ):
+        if key in meta and any(not ok(v, meta[key]) for v in nums):
+            what = "values" if isinstance(value, list) else "a value"
+            _fail(path, value, f"{what} {word} {meta[key]}")
+    if any(isinstance(v, float) and not math.isfinite(v) for v in nums):
+        _fail(path, value, "finite numbers")
+    if "choices" in meta and value not in meta["choices"]:
+        _fail(path, value, f"one of {', '.join(meta['choices'])}")
+    if "length" in meta and isinstance(value, list) and len(value) != meta["length"]:
+        _fail(path, value, f"a list of {meta['length']} values")
+    if (
+        meta.get("increasing")
+        and isinstance(value, list)
+        and any(b <= a for a, b in zip(value, value[1:], strict=False))
+    ):
+        _fail(path, value, "strictly increasing values")
+
+
+def _check_value(path: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> None:
+    """Check ``value`` (plain Python, resolved) against the annotation ``tp``."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if value is None and type(None) in args:
+            return
+        inner = [a for a in args if a is not type(None)]
+        if len(inner) == 1:
+            _check_value(path, value, inner[0], meta)
+            return
+        for option in inner:
+            try:
+                _check_value(path, value, option, meta)
+                return
+            except ConfigError:
+                continue
+        _fail(path, value, _describe(tp))
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, Mapping):
+            _fail(path, value, f"a mapping of {tp.__name__} fields")
+        _check_node(path, value, tp)
+        return
+    if origin is dict:
+        if not isinstance(value, Mapping):
+            _fail(path, value, "a mapping")
+        for key, item in value.items():
+            _check_value(f"{path}.{key}", item, args[1], {})
+        return
+    if origin is list:
+        if not isinstance(value, list | tuple):
+            _fail(path, value, _describe(tp))
+        for i, item in enumerate(value):
+            _check_value(f"{path}[{i}]", item, args[0], {})
+        _check_bounds(path, list(value), meta)
+        return
+    ok = {
+        bool: isinstance(value, bool),
+        int: isinstance(value, int) and not isinstance(value, bool),
+        float: isinstance(value, int | float) and not isinstance(value, bool),
+        str: isinstance(value, str),
+    }.get(tp, True)
+    if not ok:
+        _fail(path, value, f"{_describe(tp)}, got {type(value).__name__}")
+    _check_bounds(path, value, meta)
+
+
+def _check_node(path: str, node: Mapping[str, Any], schema: type) -> None:
+    hints = typing.get_type_hints(schema)
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    allowed = set(fields)
+    if "_target_" in node:
+        params = _target_params(node["_target_"])
+        if params is None:
+            allowed = None  # the target takes **kwargs: any key may be its argument
+        else:
+            allowed = {"_target_", "_partial_", "_recursive_", "_convert_", "_args_"} | params
+            allowed |= {n for n in fields if n in node and n in params}
+    for key in node:
+        if allowed is not None and key not in allowed:
+            known = sorted(k for k in allowed if not k.startswith("_")) + ["_target_"]
+            raise ConfigError(
+                f"config {path}.{key}: unknown key; expected one of {', '.join(known)}"
+            )
+    for name, f in fields.items():
+        if name in node:
+            _check_value(f"{path}.{name}", node[name], hints[name], f.metadata)
+
+
+# Bytes per BEV cell per clip that a training step holds at least (``estimate_memory_bytes``).
+_INPUT_BYTES = 4  # float32 occupancy, per height cell and frame
+_TARGET_BYTES_PER_STEP = 9  # disp float32 x 2 + valid bool, per future step
+_TARGET_BYTES = 37  # cat float32 x 5, non_empty bool, instance and state int64
+# Full-resolution features kept for the backward pass (float32 values per cell): per frame,
+# two 32-channel convs, each with its BatchNorm output; once, the last decoder level (64-channel
+# concatenation, two 32-channel convs with BN) and the three heads (32-channel conv + BN,
+# then 5 + 2 + 40 outputs). Coarser levels and the optimizer's state come on top.
+_FEATURES_PER_FRAME = 2 * 2 * 32
+_FEATURES_ONCE = 64 + 2 * 2 * 32 + 3 * 2 * 32 + 5 + 2 + 40
+
+
+def estimate_memory_bytes(cells: int, height: int, frames: int, future_steps: int, clips: int):
+    """Lower bound of the memory (bytes) one training batch needs on a BEV grid of ``cells``
+    (H x W) cells and ``height`` (Z) height cells: the dense input ``[clips, T, Z, H, W]``, the
+    dense targets and the network's full-resolution features, per clip of the batch.
+
+    Per cell and clip: ``4 T Z + 9 F + 37 + 4 (128 T + 431)`` bytes, e.g. 4,761 for
+    T = 5, Z = 13, F = 20.
+    """
+    per_cell = (
+        _INPUT_BYTES * frames * height
+        + _TARGET_BYTES_PER_STEP * future_steps
+        + _TARGET_BYTES
+        + 4 * (_FEATURES_PER_FRAME * frames + _FEATURES_ONCE)
+    )
+    return int(cells) * int(clips) * per_cell
+
+
+def machine_memory_bytes() -> int | None:
+    """Physical memory of this machine (bytes), or the cgroup's limit when lower; None when
+    neither can be read."""
+    limits = []
+    try:
+        limits.append(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        pass
+    try:
+        text = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        if text.isdigit():
+            limits.append(int(text))
+    except OSError:
+        pass
+    return min(limits) if limits else None
+
+
+def _bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if n < 1000:
+            return f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n:.1f} TB"
+
+
+def memory_refusal(need: int, what: str, advice: str) -> str | None:
+    """``<what>: about <need> of memory, more than this machine's <memory>; <advice>`` when
+    ``need`` (bytes) exceeds ``machine_memory_bytes()``, else None."""
+    have = machine_memory_bytes()
+    if have is None or need <= have:
+        return None
+    return (
+        f"{what}: about {_bytes(need)} of memory, more than this machine's {_bytes(have)}; {advice}"
+    )
+
+
+def _check_memory(data: Mapping[str, Any], cells: dict[str, int]) -> None:
+    """Refuse a grid whose estimated need (``estimate_memory_bytes``) exceeds the machine's."""
+    if not all(k in cells for k in ("x_range", "y_range", "z_range")):
+        return
+    h, w, z = cells["x_range"], cells["y_range"], cells["z_range"]
+    frames, steps = int(data.get("num_frames", 5)), int(data.get("future_steps", 20))
+    batch = int(data.get("batch_size", 8)) * (2 if data.get("pairs") else 1)
+    clips = max(batch, int(data.get("eval_batch_size", 1)))
+    refusal = memory_refusal(
+        estimate_memory_bytes(h * w, z, frames, steps, clips),
+        f"{h} x {w} x {z} cells, {frames} frames and {clips} clips per batch (estimate: input, "
+        "targets and the network's full-resolution features)",
+        "use a coarser data.grid.voxel_size, a smaller crop or a smaller data.batch_size",
+    )
+    if refusal:
+        voxel = data.get("grid", {}).get("voxel_size")
+        _fail("data.grid.voxel_size", voxel, f"a grid that fits in memory: {refusal}")
+
+
+def _check_border(metrics: Mapping[str, Any], cells: dict[str, int]) -> None:
+    """``metrics.border`` cells dropped on each side must leave at least one cell."""
+    border = metrics.get("border") if isinstance(metrics, Mapping) else None
+    if not isinstance(border, int) or isinstance(border, bool) or "x_range" not in cells:
+        return
+    h, w = cells["x_range"], cells.get("y_range", cells["x_range"])
+    if border < 0 or 2 * border >= min(h, w):
+        _fail(
+            "metrics.border",
+            border,
+            f"a value in 0..{(min(h, w) - 1) // 2}: {border} cells dropped on each side of the "
+            f"{h} x {w} cells of data.grid leave none to evaluate",
+        )
+
+
+def _cross_checks(groups: dict[str, Any]) -> None:
+    data, model = groups.get("data") or {}, groups.get("model") or {}
+    grid = data.get("grid") or {}
+    voxel = grid.get("voxel_size")
+    cells: dict[str, int] = {}
+    if voxel and len(voxel) == 3:
+        for axis, name in ((0, "x_range"), (1, "y_range"), (2, "z_range")):
+            lo, hi = grid.get(name, (0.0, 1.0))
+            if not hi > lo:
+                _fail(f"data.grid.{name}", [lo, hi], "[min, max] with max > min")
+            n = (hi - lo) / voxel[axis]
+            cells[name] = math.ceil(round(n, 6))
+            # Z is ceil(5 / 0.4) = 13 by the SPEC; x and y must tile exactly.
+            if axis < 2 and abs(n - round(n)) > 1e-6:
+                _fail(
+                    f"data.grid.{name}",
+                    [lo, hi],
+                    f"a crop whose extent {hi - lo:g} m is a multiple of "
+                    f"data.grid.voxel_size[{axis}]={voxel[axis]:g} m ({n:.4g} cells)",
+                )
+    backbone = model.get("backbone") or {}
+    if "num_frames" in backbone and "num_frames" in data:
+        if backbone["num_frames"] != data["num_frames"]:
+            _fail(
+                "model.backbone.num_frames",
+                backbone["num_frames"],
+                f"data.num_frames={data['num_frames']}",
+            )
+    if "in_channels" in backbone and "z_range" in cells:
+        if backbone["in_channels"] != cells["z_range"]:
+            _fail(
+                "model.backbone.in_channels",
+                backbone["in_channels"],
+                f"the {cells['z_range']} height cells of data.grid",
+            )
+    if str(backbone.get("_target_", "")).endswith("stpn.STPN"):
+        for name in ("x_range", "y_range"):
+            if name in cells and cells[name] % 16:
+                _fail(
+                    f"data.grid.{name}",
+                    grid[name],
+                    f"a multiple of 16 cells for the STPN's 4 down-samplings, "
+                    f"got {cells[name]} cells",
+                )
+    heads = model.get("heads") or {}
+    steps = data.get("future_steps", 20)
+    if "future_steps" in heads and heads["future_steps"] != steps:
+        _fail("model.heads.future_steps", heads["future_steps"], f"data.future_steps={steps}")
+    _check_border(groups.get("metrics") or {}, cells)
+    if data:
+        _check_memory(data, cells)
+
+
+def validate_config(cfg: DictConfig) -> None:
+    """Check the data, model, loss, optim and speed groups of a composed config (see module doc).
+
+    Raises ``ConfigError`` naming the first bad key path and what was expected.
+    """
+    groups: dict[str, Any] = {}
+    for name, schema in GROUP_SCHEMAS.items():
+        if name not in cfg or cfg[name] is None:
+            continue
+        try:
+            node = OmegaConf.to_container(cfg[name], resolve=True)
+        except Exception as err:  # noqa: BLE001 - a broken interpolation: name the group
+            raise ConfigError(f"config {name}: cannot resolve ({err})") from None
+        groups[name] = node
+        if not isinstance(node, Mapping):
+            _fail(name, node, "a mapping")
+        # The static model and other networks without backbone/heads skip those schemas.
+        _check_node(name, node, schema)
+    metrics = cfg.get("metrics")
+    if metrics is not None:
+        try:
+            groups["metrics"] = OmegaConf.to_container(metrics, resolve=True)
+        except Exception as err:  # noqa: BLE001 - a broken interpolation: name the group
+            raise ConfigError(f"config metrics: cannot resolve ({err})") from None
+    _cross_checks(groups)
+    which = cfg.get("test_checkpoint", "best")
+    if which not in TEST_CHECKPOINTS:
+        _fail("test_checkpoint", which, f"one of {', '.join(TEST_CHECKPOINTS)}")

@@ -1,0 +1,163 @@
+"""Checkpoints written atomically and found again: one job's own ``last.ckpt`` and MLflow run
+(the job key: task plus identity overrides), for ``ckpt_path=last``."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+from lightning.pytorch.callbacks import ModelCheckpoint
+
+log = logging.getLogger(__name__)
+
+
+RUN_ID_FILE = "mlflow_run_id.txt"
+
+
+JOB_KEY_FILE = "job_key.txt"  # beside the checkpoints: which job (task + overrides) wrote them
+
+
+# Overrides that say how to start a job, not which job it is.
+_NOT_IDENTITY = ("ckpt_path=", "train=", "test=", "hydra.", "hydra/")
+
+
+LAST_NAME = "last.ckpt"
+
+
+# ------------------------------------------------------------------------ atomic checkpoints
+def _fsync_dir(directory: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+class AtomicModelCheckpoint(ModelCheckpoint):
+    """``ModelCheckpoint`` writing each file atomically (temp file in the same folder, fsync,
+    ``os.replace``). Same arguments; ``every_n_train_steps=N`` gives step checkpoints."""
+
+    def _save_checkpoint(self, trainer: Any, filepath: str) -> None:
+        target = Path(filepath)
+        if type(self._fs).__name__ != "LocalFileSystem":
+            super()._save_checkpoint(trainer, filepath)  # remote stores: their own semantics
+            return
+        tmp = target.with_name(f".tmp-{target.name}.{os.getpid()}")
+        trainer.save_checkpoint(str(tmp), self.save_weights_only)
+        if trainer.is_global_zero:
+            with open(tmp, "rb+") as f:
+                os.fsync(f.fileno())
+            os.replace(tmp, target)
+            _fsync_dir(target.parent)
+        self._last_global_step_saved = trainer.global_step
+        self._last_checkpoint_saved = filepath
+        if trainer.is_global_zero:
+            for logger in trainer.loggers:
+                logger.after_save_checkpoint(self)
+
+
+# ------------------------------------------------------------------------------ resuming
+def job_key(task_name: str, overrides: list[str]) -> str:
+    """The identity of a job: its task and its command-line overrides (sorted, without
+    ``ckpt_path``, ``train``, ``test`` and ``hydra.*``), as a short hash. A multirun's jobs
+    differ in their sweep overrides, so each has its own key; a relaunch with
+    ``ckpt_path=last`` keeps it."""
+    import hashlib
+
+    kept = sorted(o for o in overrides if not o.lstrip("+~").startswith(_NOT_IDENTITY))
+    text = "\n".join([str(task_name), *kept])
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def find_last_checkpoint(
+    search: str | Path, exclude: str | Path | None = None, key: str | None = None
+) -> Path | None:
+    """The newest ``last.ckpt`` below ``search`` (a folder of runs; ``exclude``: this run's own
+    output folder) whose folder's ``job_key.txt`` is ``key`` (any, when ``key`` is None);
+    ``search`` may also be a checkpoint file itself."""
+    search = Path(search)
+    if search.is_file():
+        return search
+    if not search.is_dir():
+        return None
+    skip = Path(exclude).resolve() if exclude else None
+
+    def same_job(p: Path) -> bool:
+        if key is None:
+            return True
+        f = p.parent / JOB_KEY_FILE
+        return f.is_file() and f.read_text().strip() == key
+
+    found = [
+        p
+        for p in search.rglob(LAST_NAME)
+        if p.is_file() and (skip is None or skip not in p.resolve().parents) and same_job(p)
+    ]
+    return max(found, key=lambda p: p.stat().st_mtime_ns) if found else None
+
+
+def current_job_key(cfg: Any) -> str:
+    """``job_key`` of the running Hydra job (its overrides; none outside Hydra)."""
+    from motionnet_pl.tracking.runs import job_overrides
+
+    return job_key(str(cfg.get("task_name")), job_overrides())
+
+
+def resolve_resume(cfg: Any) -> tuple[str | None, str | None]:
+    """``(checkpoint path, MLflow run id)`` for ``cfg.ckpt_path``.
+
+    ``last``: the newest ``last.ckpt`` under ``paths.run_dir/<task_name>/`` written by this
+    same job (``job_key``: the same task and overrides; in a multirun the same job, not the
+    newest file of the sweep); None, with a warning, when there is none (a first start). A
+    folder: the newest ``last.ckpt`` below it; a file: that file. The run id is read from
+    ``mlflow_run_id.txt`` beside the checkpoint, when present.
+    """
+    value = cfg.get("ckpt_path")
+    if value in (None, ""):
+        return None, None
+    out_dir = cfg.paths.get("output_dir")
+    if str(value) == "last":
+        search = Path(cfg.paths.run_dir) / str(cfg.task_name)
+        path = find_last_checkpoint(search, exclude=out_dir, key=current_job_key(cfg))
+        if path is None:
+            log.warning(
+                "ckpt_path=last: no last.ckpt of this job (task and overrides) under %s yet; "
+                "starting from scratch",
+                search,
+            )
+            return None, None
+    else:
+        path = find_last_checkpoint(value)
+        if path is None:
+            raise FileNotFoundError(f"ckpt_path={value}: no such checkpoint file or folder")
+    id_file = path.parent / RUN_ID_FILE
+    run_id = id_file.read_text().strip() if id_file.is_file() else None
+    log.info("resuming from %s (MLflow run %s)", path, run_id or "new")
+    return str(path), run_id or None
+
+
+def write_run_id(
+    checkpoint_dirs: list[str | Path], run_id: str | None, key: str | None = None
+) -> None:
+    """Store the MLflow run id and the job key beside the checkpoints (atomically), for
+    ``resolve_resume``."""
+    files = {RUN_ID_FILE: run_id, JOB_KEY_FILE: key}
+    for d in checkpoint_dirs:
+        d = Path(d)
+        d.mkdir(parents=True, exist_ok=True)
+        for name, value in files.items():
+            if not value:
+                continue
+            tmp = d / f".tmp-{name}.{os.getpid()}"
+            tmp.write_text(value + "\n")
+            os.replace(tmp, d / name)
+
+
+def checkpoint_dirs(callbacks: list[Any]) -> list[str]:
+    """The distinct ``dirpath`` of the ``ModelCheckpoint`` callbacks."""
+    dirs = [c.dirpath for c in callbacks if isinstance(c, ModelCheckpoint) and c.dirpath]
+    return list(dict.fromkeys(dirs))

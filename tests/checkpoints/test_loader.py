@@ -1,0 +1,121 @@
+"""load_weights: our Lightning checkpoints and the authors' files, detected by their layout."""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+import torch
+
+from motionnet_pl.checkpoints.loader import CheckpointError, load_weights
+from motionnet_pl.checkpoints.official import (
+    build_official_architecture,
+    save_official_checkpoint,
+)
+from motionnet_pl.losses.terms import MotionLoss
+from motionnet_pl.training.module import MotionNetModule
+
+
+def _module(seed: int) -> MotionNetModule:
+    torch.manual_seed(seed)
+    return MotionNetModule(
+        net=build_official_architecture(),
+        losses=[MotionLoss()],
+        optimizer=functools.partial(torch.optim.Adam, lr=1e-3),
+    )
+
+
+@pytest.mark.parametrize("mgda", [False, True], ids=["model_state_dict", "mgda-two-part"])
+def test_the_authors_files_are_detected_and_loaded(tmp_path, mgda):
+    source = _module(0)
+    path = tmp_path / "release.pth"
+    save_official_checkpoint(source.net, path, mgda=mgda)
+    target = _module(1)
+    assert load_weights(target, path) == "official"
+    for (name, a), b in zip(source.state_dict().items(), target.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+    with pytest.raises(CheckpointError, match="not an official checkpoint"):
+        torch.save({"state_dict": source.state_dict()}, tmp_path / "ours.ckpt")
+        load_weights(target, tmp_path / "ours.ckpt", "official")
+
+
+SMALL = ["data.grid.x_range=[-4,4]", "data.grid.y_range=[-4,4]"]
+
+
+@pytest.mark.parametrize(
+    "choice",
+    ["model/backbone=stpn", "model/backbone=stpn_tsm", "model/backbone=stpn_late", "model=lstm"],
+)
+def test_a_checkpoint_carries_its_config_and_rebuilds_its_network(tmp_path, choice):
+    from motionnet_pl.builders import build_module
+    from motionnet_pl.checkpoints.loader import CONFIG_KEY, checkpoint_config, load_network
+    from tests.helpers import compose_train
+
+    cfg = compose_train(choice, *SMALL)
+    torch.manual_seed(0)
+    module = build_module(cfg)
+    module.run_config = checkpoint_config(cfg)
+    checkpoint = {"state_dict": module.state_dict()}
+    module.on_save_checkpoint(checkpoint)  # what Lightning calls when it writes a checkpoint
+    path = tmp_path / "run.ckpt"
+    torch.save(checkpoint, path)
+
+    loaded = load_network(path)
+    assert loaded.fmt == "lightning" and type(loaded.net) is type(module.net)
+    assert type(loaded.net.backbone) is type(module.net.backbone)
+    carried = torch.load(path, weights_only=True)[CONFIG_KEY]  # plain data: no pickle
+    assert carried == loaded.config
+    assert carried["data"]["grid"]["x_range"] == [-4, 4] and carried["data"]["num_frames"] == 5
+    assert carried["postprocess"]["min_norm"] == 0.2 and carried["code_version"]["package"]
+    bev = (torch.rand(1, 5, 13, 32, 32) > 0.9).float()
+    module.eval()
+    with torch.no_grad():
+        a, b = module.net(bev), loaded.net(bev)
+    for field in ("disp", "cls", "state"):  # same weights; summation order may differ
+        torch.testing.assert_close(getattr(a, field), getattr(b, field), rtol=1e-5, atol=1e-6)
+
+
+def test_an_older_checkpoint_without_config_says_so(tmp_path):
+    from motionnet_pl.builders import build_module
+    from motionnet_pl.checkpoints.loader import load_network
+    from tests.helpers import compose_train
+
+    module = build_module(compose_train("model=lstm", *SMALL))
+    path = tmp_path / "old.ckpt"
+    torch.save({"state_dict": module.state_dict()}, path)
+    with pytest.raises(CheckpointError, match="holds no config, an older checkpoint"):
+        load_network(path)
+    cfg = compose_train("model=lstm", *SMALL)
+    assert type(load_network(path, cfg.model).net) is type(module.net)
+
+
+def test_eval_rebuilds_model_grid_and_world_from_the_checkpoint(tmp_path):
+    from motionnet_pl.checkpoints.loader import (
+        CONFIG_KEY,
+        apply_checkpoint_config,
+        checkpoint_config,
+    )
+    from motionnet_pl.config.compose import compose_config
+    from motionnet_pl.config.schema import ConfigError
+
+    trained = compose_config("train", "experiment=smoke", "model=lstm", "postprocess.min_norm=0.3")
+    path = tmp_path / "run.ckpt"
+    torch.save({"state_dict": {}, CONFIG_KEY: checkpoint_config(trained)}, path)
+
+    cfg = compose_config("eval", f"ckpt_path={path}")
+    assert apply_checkpoint_config(cfg, path, [f"ckpt_path={path}"])
+    assert list(cfg.data.grid.x_range) == [-8.0, 8.0] and cfg.data.synthetic.num_scenes == 3
+    assert cfg.data.cache_dir.endswith("world_v2_s0_n3_cache/f5_g8.0")  # follows the world
+    assert "lstm" in cfg.model.backbone._target_.lower() and cfg.postprocess.min_norm == 0.3
+    assert cfg.metrics.border == 2
+
+    # The command line wins where it can; another grid cannot work and is refused by name.
+    cfg = compose_config("eval", f"ckpt_path={path}", "postprocess.min_norm=0.1")
+    apply_checkpoint_config(cfg, path, ["postprocess.min_norm=0.1"])
+    assert cfg.postprocess.min_norm == 0.1
+    cfg = compose_config("eval", f"ckpt_path={path}", "data.grid.x_range=[-16,16]")
+    with pytest.raises(ConfigError, match=r"data.grid=.*trained with data.grid="):
+        apply_checkpoint_config(cfg, path, ["data.grid.x_range=[-16,16]"])
+    # A file without a config (the authors' format, an older checkpoint) changes nothing.
+    torch.save({"state_dict": {}}, path)
+    assert not apply_checkpoint_config(compose_config("eval", f"ckpt_path={path}"), path, [])

@@ -1,0 +1,65 @@
+"""make bench end to end: both scripts run at smoke sizes and write their regions of a
+BENCHMARKS.md-like file without touching what was written there by hand."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+HAND = "## Notes written by hand\n\nThis paragraph must survive make bench.\n"
+
+
+def run_script(name: str, *args: str, timeout: int) -> None:
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / name), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, f"{name} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+
+
+def region(text: str, name: str) -> str:
+    match = re.search(rf"<!-- begin: {re.escape(name)} -->\n(.*?)<!-- end: {re.escape(name)} -->",
+                      text, flags=re.S)  # fmt: skip
+    assert match, f"no {name} region in:\n{text[:2000]}"
+    return match.group(1)
+
+
+def test_bench_quick_replaces_its_region_and_keeps_hand_notes(tmp_path):
+    out = tmp_path / "BENCHMARKS.md"
+    out.write_text("<!-- begin: bench.py -->\nstale figures\n<!-- end: bench.py -->\n\n" + HAND)
+    run_script("bench.py", "--quick", "--merge", str(out), timeout=300)
+    text = out.read_text()
+    assert HAND in text and "stale figures" not in text
+    body = region(text, "bench.py")
+    for heading in ("## Machine", "## Synthetic scene generation", "## Preprocessing", "## Model"):
+        assert heading in body
+    # The model row checks the parameter count against SPEC's figure in the same run.
+    assert re.search(r"7,946,895 parameters \(SPEC: 7,946,895, match\)", body)
+    seconds = re.search(r"\| occupancy \+ targets, per clip \| ([0-9.]+) s \|", body)
+    assert seconds and float(seconds.group(1)) > 0
+
+
+@pytest.mark.slow
+def test_bench_perf_quick_writes_every_section(tmp_path):
+    out = tmp_path / "BENCHMARKS.md"
+    out.write_text(HAND)
+    run_script("bench_perf.py", "--quick", "--merge", str(out), timeout=1200)
+    text = out.read_text()
+    assert text.startswith(HAND)
+    body = region(text, "bench_perf.py")
+    for heading in ("### Inference", "### Peak memory", "### Training step", "### DataLoader",
+                    "### Scaling", "### GPU"):  # fmt: skip
+        assert heading in body, heading
+    # Ratios are to eager fp32 in the same run: its own row reads 1.00x.
+    assert re.search(r"\| eager fp32 \| [0-9.]+ \| 1\.00x \|", body)
+    if not torch.cuda.is_available():
+        assert "No CUDA device in this run" in body
