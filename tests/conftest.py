@@ -44,11 +44,13 @@ def smoke_data(home) -> Path:
 
 
 @pytest.fixture(scope="session")
-def sweep(tmp_path_factory):
-    """(home, client, parent run, [child runs]) of one two-job smoke multirun."""
+def sweep(tmp_path_factory, smoke_data):
+    """(home, client, parent run, [child runs]) of one two-job smoke multirun (on the smoke
+    world and cache of ``home``: only the two trainings run)."""
     from mlflow.tracking import MlflowClient
 
     home = tmp_path_factory.mktemp("sweep_home")
+    (home / "data_cache").symlink_to(smoke_data)  # not an override: rows are named by theirs
     proc = run_app("motionnet-train", home, "-m", "experiment=smoke", "seed=1,2")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     client = MlflowClient(tracking_uri=f"sqlite:///{home}/runs/mlflow.db")

@@ -36,6 +36,7 @@ def venv_kernel(tmp_path, monkeypatch) -> str:
     return "motionnet-test"
 
 
+@pytest.mark.slow  # a kernel that trains and reads the sweep
 def test_the_walkthrough_runs_top_to_bottom(sweep, venv_kernel, tmp_path, monkeypatch):  # noqa: F811
     from nbclient import NotebookClient
 

@@ -41,7 +41,7 @@ def build_wheel(out: Path) -> Path:
     return wheel
 
 
-@pytest.mark.slow  # builds a wheel and a venv, then one fast_dev_run: about a minute
+@pytest.mark.slow  # builds a wheel and a venv, then one fast_dev_run
 def test_the_wheel_carries_the_configs_and_trains_outside_the_checkout(tmp_path):
     wheel = build_wheel(tmp_path)
     names = zipfile.ZipFile(wheel).namelist()

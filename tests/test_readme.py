@@ -187,7 +187,7 @@ def run_in_subprocess_with_the_example_backbone(args: list[str]) -> None:
 EXECUTED = ["motionnet-train experiment=paper_table1 debug=smoke"]
 
 
-@pytest.mark.slow  # one smoke run: about a minute on 2 cores
+@pytest.mark.slow  # one smoke run end to end
 @pytest.mark.parametrize("command", EXECUTED)
 def test_the_cheap_commands_run_as_written(tmp_path, command):
     from tests.helpers import run_app

@@ -153,7 +153,7 @@ def test_the_synthetic_world_is_generated_once_while_others_wait(
     assert len(dm.datasets["train"]) == 4  # both clips of the 2 train pairs (train_clips=all)
 
 
-@pytest.mark.slow  # 4 training processes at once on a fresh home: some minutes on 2 cores
+@pytest.mark.slow  # four training processes at once on a fresh home
 def test_a_four_job_multirun_on_a_fresh_home_succeeds(tmp_path):
     from mlflow.tracking import MlflowClient
 

@@ -134,7 +134,7 @@ def test_settings_are_checked():
         OptunaSweeper.check_config(cfg)
 
 
-@pytest.mark.slow  # four smoke trainings: about 2 minutes on 2 cores
+@pytest.mark.slow  # four smoke trainings
 def test_a_four_trial_search_on_the_smoke_world_is_one_parent_with_a_tagged_best(tmp_path):
     from mlflow.tracking import MlflowClient
 

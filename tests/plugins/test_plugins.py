@@ -9,6 +9,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 PLUGINS = Path(__file__).resolve().parents[2] / "plugins"
 
 # Composes `train` with no config folder of its own: only the search-path plugins can find it.
@@ -76,6 +78,7 @@ def _run(
     )
 
 
+@pytest.mark.slow  # trains the external backbone end to end
 def test_plugins_compose_from_anywhere_and_train_the_external_backbone(tmp_path):
     proc = _run(tmp_path, [PLUGINS, PLUGINS / "example_backbone"])
     assert proc.returncode == 0, proc.stderr[-3000:]

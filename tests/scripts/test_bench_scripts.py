@@ -33,6 +33,7 @@ def region(text: str, name: str) -> str:
     return match.group(1)
 
 
+@pytest.mark.slow  # runs the benchmark script
 def test_bench_quick_replaces_its_region_and_keeps_hand_notes(tmp_path):
     out = tmp_path / "BENCHMARKS.md"
     out.write_text("<!-- begin: bench.py -->\nstale figures\n<!-- end: bench.py -->\n\n" + HAND)

@@ -68,7 +68,7 @@ def test_an_unknown_launcher_field_is_refused(no_cluster_env):
         compose_train("hydra/launcher=slurm", "hydra.launcher.partion=gpu")
 
 
-@pytest.mark.slow  # two training processes: about 30 s on 2 idle cores, a minute when loaded
+@pytest.mark.slow  # two training processes
 def test_joblib_sweep_runs_two_jobs_into_one_tracking_store(tmp_path):
     """``-m hydra/launcher=local seed=1,2``: two jobs in parallel processes, each a run of
     the smoke experiment, both recorded in the sweep's one MLflow store."""

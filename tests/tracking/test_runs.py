@@ -128,7 +128,7 @@ def test_an_unreachable_tracking_server_is_named_before_training(sweep):
     assert time.monotonic() - start < 60
 
 
-@pytest.mark.slow  # about 30 s alone, over 90 s on a loaded 2-core machine
+@pytest.mark.slow  # an MLflow server process and a training run
 def test_training_against_an_mlflow_server_on_loopback(sweep, tmp_path):
     """`mlflow server` with a SQLite backend on 127.0.0.1, the smoke run logged to it."""
     from mlflow.tracking import MlflowClient

@@ -11,7 +11,7 @@ from tests.helpers import fast_overrides, run_app
 EXPERIMENT = "fault-multirun"
 
 
-@pytest.mark.slow  # 4 training processes: about 3 minutes on 2 shared cores
+@pytest.mark.slow  # four training processes
 def test_joblib_multirun_records_every_job(smoke_data, tmp_path):
     proc = run_app(
         "motionnet-train",

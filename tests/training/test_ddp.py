@@ -258,7 +258,7 @@ def _mgda_worker(rank: int, port: int, out_dir: str) -> None:
     )
 
 
-@pytest.mark.slow  # two processes each build the 7.9 M-parameter network: ~30 s CPU
+@pytest.mark.slow  # two processes each build the full-size network
 def test_one_mgda_step_under_ddp_averages_the_ranks_and_keeps_replicas_equal(tmp_path):
     """MGDA-UB under DDP: each rank solves its task scales on its own shard (its gradients
     against its own shared features, no collective), DDP then averages the scaled gradients
@@ -271,6 +271,7 @@ def test_one_mgda_step_under_ddp_averages_the_ranks_and_keeps_replicas_equal(tmp
         assert result["replica_diff"] == 0.0, (rank, result)
 
 
+@pytest.mark.slow  # two training processes end to end
 def test_train_app_under_ddp_logs_once_from_rank_zero(tmp_path):
     """``trainer=ddp_cpu`` (2 gloo processes) on the smoke experiment: one MLflow run, one
     checkpoint folder, one table, and the val loss the two ranks agree on."""

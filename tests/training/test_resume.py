@@ -7,6 +7,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
@@ -80,6 +81,7 @@ def _kill_after_odd_step(home: Path, overrides: list[str]) -> int:
     raise AssertionError(f"no mid-epoch checkpoint appeared: {proc.stderr.read()[-2000:]}")
 
 
+@pytest.mark.slow  # three training processes, one killed
 def test_kill_mid_epoch_then_resume_equals_an_uninterrupted_run(smoke_data, tmp_path):
     whole, broken = tmp_path / "whole", tmp_path / "broken"
     proc = run_app("motionnet-train", whole, *_overrides(smoke_data))
