@@ -80,23 +80,7 @@ def main() -> None:
 
 
 # Names that lived here before the redesign (one release, with a DeprecationWarning).
-__getattr__ = moved_names(
-    __name__,
-    {
-        "CONF_DIR": "motionnet_pl.config.compose",
-        "build_callbacks": "motionnet_pl.builders",
-        "build_loggers": "motionnet_pl.builders",
-        "build_module": "motionnet_pl.builders",
-        "compose_config": "motionnet_pl.config.compose",
-        "evaluate_static": "motionnet_pl.evaluation.static",
-        "fit_and_test": "motionnet_pl.builders",
-        "mlflow_logger": "motionnet_pl.builders",
-        "print_config": "motionnet_pl.builders",
-        "report": "motionnet_pl.builders",
-        "tested_checkpoint": "motionnet_pl.builders",
-        "validate_job_config": "motionnet_pl.builders",
-    },
-)
+__getattr__ = moved_names(__name__)
 
 
 if __name__ == "__main__":

@@ -50,3 +50,18 @@ def test_an_old_target_in_a_users_config_still_instantiates():
 def test_a_name_that_never_lived_there_is_still_an_attribute_error():
     with pytest.raises(AttributeError, match="motionnet_pl.fault.*no_such_name"):
         importlib.import_module("motionnet_pl.fault").no_such_name  # noqa: B018
+
+
+def test_every_moved_name_is_served_by_its_old_module_from_its_new_home():
+    from motionnet_pl.utils.moved import moved_table
+
+    table = moved_table()
+    assert len(table) >= 20
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        for old, names in table.items():
+            module = importlib.import_module(old)
+            for name, new in names.items():
+                assert getattr(module, name) is getattr(importlib.import_module(new), name), (
+                    f"{old}.{name} -> {new}"
+                )

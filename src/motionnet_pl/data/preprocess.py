@@ -403,23 +403,4 @@ def _run(tasks: list, job: _Job, reader: NuScenesReader, workers: int, progress:
 
 
 # Names that lived here before the redesign (one release, with a DeprecationWarning).
-__getattr__ = moved_names(
-    __name__,
-    {
-        "CACHE_FORMAT": "motionnet_pl.data.cache_index",
-        "ClipBuilder": "motionnet_pl.data.clips",
-        "ClipSettings": "motionnet_pl.data.clips",
-        "RELEASE_VERSION": "motionnet_pl.data.splits",
-        "SPLIT_CHOICES": "motionnet_pl.data.splits",
-        "SPLIT_NAMES": "motionnet_pl.data.splits",
-        "build_config": "motionnet_pl.data.cache_index",
-        "clip_id": "motionnet_pl.data.clips",
-        "clip_indices": "motionnet_pl.data.clips",
-        "load_cache": "motionnet_pl.data.cache_index",
-        "packaged_splits": "motionnet_pl.data.splits",
-        "release_split_indices": "motionnet_pl.data.splits",
-        "release_splits": "motionnet_pl.data.splits",
-        "resolve_splits": "motionnet_pl.data.splits",
-        "scene_instance_ids": "motionnet_pl.data.clips",
-    },
-)
+__getattr__ = moved_names(__name__)

@@ -1,12 +1,6 @@
-"""Moved: this path works for one release with a DeprecationWarning; the code lives in
-``motionnet_pl.models.backbones.lstm``."""
+"""Moved in the redesign: this path serves its old names for one release, with a
+DeprecationWarning naming each one's new home (the table: ``utils/resources/moved.json``)."""
 
 from motionnet_pl.utils.moved import moved_names
 
-__getattr__ = moved_names(
-    __name__,
-    {
-        "ConvLSTM": "motionnet_pl.models.backbones.lstm",
-        "ConvLSTMEncoderDecoder": "motionnet_pl.models.backbones.lstm",
-    },
-)
+__getattr__ = moved_names(__name__)

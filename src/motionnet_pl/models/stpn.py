@@ -1,15 +1,6 @@
-"""Moved: this path works for one release with a DeprecationWarning; the code lives in
-``motionnet_pl.models.backbones.stpn``."""
+"""Moved in the redesign: this path serves its old names for one release, with a
+DeprecationWarning naming each one's new home (the table: ``utils/resources/moved.json``)."""
 
 from motionnet_pl.utils.moved import moved_names
 
-__getattr__ = moved_names(
-    __name__,
-    {
-        "EARLY_BLOCKS": "motionnet_pl.models.backbones.stpn",
-        "FUSIONS": "motionnet_pl.models.backbones.stpn",
-        "STPN": "motionnet_pl.models.backbones.stpn",
-        "fusion_kernels": "motionnet_pl.models.backbones.stpn",
-        "split_reduction": "motionnet_pl.models.backbones.stpn",
-    },
-)
+__getattr__ = moved_names(__name__)

@@ -1,15 +1,6 @@
-"""Moved: this path works for one release with a DeprecationWarning; the code lives in
-``motionnet_pl.config.resolvers``, ``motionnet_pl.config.tree``."""
+"""Moved in the redesign: this path serves its old names for one release, with a
+DeprecationWarning naming each one's new home (the table: ``utils/resources/moved.json``)."""
 
 from motionnet_pl.utils.moved import moved_names
 
-__getattr__ = moved_names(
-    __name__,
-    {
-        "TREE_ORDER": "motionnet_pl.config.tree",
-        "config_tree": "motionnet_pl.config.tree",
-        "flatten": "motionnet_pl.config.tree",
-        "missing_values": "motionnet_pl.config.tree",
-        "register_resolvers": "motionnet_pl.config.resolvers",
-    },
-)
+__getattr__ = moved_names(__name__)
