@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -72,9 +73,41 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def random_bev(
+    batch: int = 1,
+    frames: int = 5,
+    height: int = 13,
+    size: int = 32,
+    width: int | None = None,
+    density: float = 0.05,
+    seed: int = 0,
+) -> torch.Tensor:
+    """A random occupancy ``bev [batch, frames, height, size, width or size]`` (float 0 / 1):
+    each voxel set with probability ``density``; the same ``seed`` gives the same voxels."""
+    gen = torch.Generator().manual_seed(seed)
+    shape = (batch, frames, height, size, size if width is None else width)
+    return (torch.rand(shape, generator=gen) < density).float()
+
+
+def random_points(
+    n: int,
+    seed: int = 0,
+    half_extent: float = 5.0,
+    z_range: tuple[float, float] | None = None,
+    columns: int = 3,
+) -> np.ndarray:
+    """float32 ``[n, columns]`` points: x, y uniform in ``[-half_extent, half_extent]`` metres,
+    z in ``z_range`` (default the same as x, y), further columns (intensity ...) uniform in
+    the same range as x; the same ``seed`` gives the same points."""
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(-half_extent, half_extent, (n, columns))
+    if z_range is not None:
+        points[:, 2] = rng.uniform(*z_range, n)
+    return points.astype(np.float32)
+
+
 def tiny_batch(b: int = 2, t: int = 5, z: int = 13, h: int = 16, w: int = 16) -> dict:
     """A batch with one moving 4 x 4 vehicle (0.05 m per sweep along x) on background."""
-    g = torch.Generator().manual_seed(0)
     cat = torch.zeros(b, 5, h, w)
     cat[:, 0] = 1.0
     cat[:, 0, 4:8, 4:8] = 0.0
@@ -85,7 +118,7 @@ def tiny_batch(b: int = 2, t: int = 5, z: int = 13, h: int = 16, w: int = 16) ->
     state = torch.zeros(b, h, w, dtype=torch.int64)
     state[:, 4:8, 4:8] = 1
     return {
-        "bev": (torch.rand(b, t, z, h, w, generator=g) > 0.9).float(),
+        "bev": random_bev(b, t, z, h, w, density=0.1),
         "disp": disp,
         "valid": torch.ones(b, 20, h, w, dtype=torch.bool),
         "cat": cat,

@@ -12,8 +12,11 @@ from motionnet_pl.checkpoints.official import (
     build_official_architecture,
     save_official_checkpoint,
 )
+from motionnet_pl.data.clips import ClipSettings
 from motionnet_pl.losses.terms import MotionLoss
+from motionnet_pl.models.postprocess import JitterSettings
 from motionnet_pl.training.module import MotionNetModule
+from tests.helpers import random_bev
 
 
 def _module(seed: int) -> MotionNetModule:
@@ -67,7 +70,12 @@ def test_a_checkpoint_carries_its_config_and_rebuilds_its_network(tmp_path, choi
     assert carried == loaded.config
     assert carried["data"]["grid"]["x_range"] == [-4, 4] and carried["data"]["num_frames"] == 5
     assert carried["postprocess"]["min_norm"] == 0.2 and carried["code_version"]["package"]
-    bev = (torch.rand(1, 5, 13, 32, 32) > 0.9).float()
+    # The frame settings and jitter suppression the tools take from it.
+    settings = loaded.clip_settings()
+    assert settings.grid.x_range == (-4.0, 4.0) and settings.shape == (5, 13, 32, 32)
+    assert loaded.clip_settings(num_frames=3).num_frames == 3
+    assert loaded.jitter().as_kwargs() == carried["postprocess"]
+    bev = random_bev(density=0.1)
     module.eval()
     with torch.no_grad():
         a, b = module.net(bev), loaded.net(bev)
@@ -86,7 +94,24 @@ def test_an_older_checkpoint_without_config_says_so(tmp_path):
     with pytest.raises(CheckpointError, match="holds no config, an older checkpoint"):
         load_network(path)
     cfg = compose_train("model=lstm", *SMALL)
-    assert type(load_network(path, cfg.model).net) is type(module.net)
+    loaded = load_network(path, cfg.model)
+    assert type(loaded.net) is type(module.net)
+    # Nothing carried: the tools fall back to the defaults' homes.
+    assert loaded.clip_settings() == ClipSettings() and loaded.jitter() == JitterSettings()
+
+
+def test_load_weights_and_load_network_name_a_foreign_file_alike(tmp_path):
+    from motionnet_pl.checkpoints.loader import load_network
+
+    path = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(1)}, path)
+    message = "foreign checkpoint: expected a Lightning checkpoint with 'state_dict'"
+    with pytest.raises(CheckpointError, match=message):
+        load_network(path)
+    with pytest.raises(CheckpointError, match=message):
+        load_weights(torch.nn.Linear(1, 1), path)
+    with pytest.raises(CheckpointError, match="not an official checkpoint"):
+        load_weights(torch.nn.Linear(1, 1), path, fmt="official")
 
 
 def test_eval_rebuilds_model_grid_and_world_from_the_checkpoint(tmp_path):

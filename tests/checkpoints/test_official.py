@@ -11,6 +11,7 @@ from motionnet_pl.checkpoints.official import (
     load_official_checkpoint,
     save_official_checkpoint,
 )
+from tests.helpers import random_bev
 
 _CONV = ("weight", "bias")
 _BN = ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")
@@ -59,7 +60,7 @@ def test_round_trip_gives_equal_outputs(tmp_path):
     save_official_checkpoint(net, path)
     loaded = load_official_checkpoint(path)
     assert not loaded.training
-    bev = (torch.rand(1, 5, 13, 32, 32) > 0.7).float()
+    bev = random_bev(density=0.3)
     with torch.no_grad():
         a, b = net(bev), loaded(bev)
     for field in ("disp", "cls", "state"):
@@ -112,7 +113,7 @@ def test_head_sizes_follow_the_file(tmp_path):
     path = tmp_path / "ten.pth"
     save_official_checkpoint(build_official_architecture(future_steps=10), path)
     with torch.no_grad():
-        out = load_official_checkpoint(path)(torch.rand(1, 5, 13, 16, 16))
+        out = load_official_checkpoint(path)(random_bev(size=16))
     assert out.disp.shape == (1, 10, 2, 16, 16)
 
 
@@ -184,7 +185,7 @@ def test_the_mgda_scripts_two_part_files_load(tmp_path):
     assert {k.split(".")[1] for k in heads} == {"cell_classify", "state_classify", "motion_pred"}
     assert encoder | heads == _release_keys() and not encoder & heads
     loaded = load_official_checkpoint(path)
-    bev = (torch.rand(1, 5, 13, 32, 32) > 0.7).float()
+    bev = random_bev(density=0.3)
     with torch.no_grad():
         a, b = net(bev), loaded(bev)
     for field in ("disp", "cls", "state"):

@@ -1,10 +1,13 @@
-"""Occupancy grid: cell indices worked out by hand from SPEC section 1."""
+"""Occupancy grid: cell indices worked out by hand from SPEC section 1; the one voxeliser
+(``voxel_cells``) gives the same voxels in both layouts (preprocessing, streaming)."""
 
 import numpy as np
 import pytest
 
-from motionnet_pl.data.bev import occupancy
-from motionnet_pl.data.grid import Grid
+from motionnet_pl.data.bev import occupancy, voxelise_frames
+from motionnet_pl.data.geometry import transform_points
+from motionnet_pl.data.grid import Grid, cell_count
+from tests.helpers import random_points
 
 # H = W = 8 / 0.25 = 32, Z = ceil(5 / 0.4) = 13.
 # i = floor(x / 0.25) + 16, j = floor(y / 0.25) + 16,
@@ -62,3 +65,49 @@ def test_bad_points_are_refused():
         occupancy(np.zeros((5, 2)), TINY)
     with pytest.raises(ValueError, match="numeric"):
         occupancy(np.array([["a", "b", "c"]]), TINY)
+
+
+def test_voxelise_frames_equals_occupancy_of_each_frame():
+    grid = Grid(x_range=(-4.0, 4.0), y_range=(-4.0, 4.0))
+    frames = [random_points(300, seed=k, columns=4) for k in range(3)]
+    # Points on the crop bounds (strict: dropped), on cell edges, on the lowest height bin.
+    frames[0][:4, :3] = [[-4.0, 0.0, 0.0], [4.0, 0.0, 0.0], [0.25, 0.5, -2.9], [0.0, 0.0, 1.9]]
+    frames.append(np.zeros((0, 3), dtype=np.float32))  # an empty sweep
+    got = voxelise_frames(frames, grid)
+    assert got.shape == (4, 32, 32, 13) and got.dtype == np.uint8
+    want = np.stack([occupancy(f, grid) for f in frames])  # [T, Z, H, W]
+    np.testing.assert_array_equal(got.transpose(0, 3, 1, 2).astype(bool), want)
+    # By hand: x 0.3 -> cell floor(1.2) + 16 = 17, y -0.1 -> -1 + 16 = 15,
+    # z 0.5 -> floor(1.25) - floor(-7.5) = 1 + 8 = 9.
+    one = voxelise_frames([np.array([[0.3, -0.1, 0.5]], dtype=np.float32)], grid)
+    assert np.argwhere(one).tolist() == [[0, 17, 15, 9]]
+    # The ego square: |x| < 1 and |y| < 1 dropped, (1.0, 0.5) kept (strict).
+    close = voxelise_frames(frames, grid, remove_close=1.0)
+    kept = [f[~((np.abs(f[:, 0]) < 1.0) & (np.abs(f[:, 1]) < 1.0))] for f in frames]
+    want = np.stack([occupancy(f, grid) for f in kept])
+    np.testing.assert_array_equal(close.transpose(0, 3, 1, 2).astype(bool), want)
+    assert close.sum() < got.sum()
+    edge = np.array([[1.0, 0.5, 0.0], [0.99, -0.99, 0.0]], dtype=np.float32)
+    assert voxelise_frames([edge], grid, remove_close=1.0).sum() == 1
+    # Frames moved by a rigid transform first: as transform_points, then occupancy.
+    yaw = 0.3
+    m = np.eye(4)
+    m[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    m[:3, 3] = [0.7, -1.1, 0.05]
+    moved = voxelise_frames(frames, grid, remove_close=1.0, transforms=[m, None, m, None])
+    ref = [transform_points(m, f) if k in (0, 2) else f for k, f in enumerate(frames)]
+    ref = [f[~((np.abs(f[:, 0]) < 1.0) & (np.abs(f[:, 1]) < 1.0))] for f in ref]
+    np.testing.assert_array_equal(
+        moved.transpose(0, 3, 1, 2).astype(bool), np.stack([occupancy(f, grid) for f in ref])
+    )
+    with pytest.raises(ValueError, match="frame 0"):
+        voxelise_frames([np.zeros((3, 2))], grid)
+    with pytest.raises(ValueError, match="2 transforms for 4 frames"):
+        voxelise_frames(frames, grid, transforms=[None, None])
+
+
+def test_cell_count_is_the_grid_shape():
+    # 64 / 0.25 = 256 exactly (the rounding keeps it from 257); 5 / 0.4 = 12.5 -> 13.
+    assert cell_count(-32.0, 32.0, 0.25) == 256
+    assert cell_count(-3.0, 2.0, 0.4) == 13
+    assert Grid().shape_xyz == (256, 256, 13) and Grid().Z == 13

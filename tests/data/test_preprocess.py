@@ -14,13 +14,14 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from motionnet_pl.data import cache
 from motionnet_pl.data.bev import occupancy
 from motionnet_pl.data.cache import CacheError
 from motionnet_pl.data.cache_index import load_cache
 from motionnet_pl.data.cli import main as cli_main
-from motionnet_pl.data.clips import clip_indices, scene_instance_ids
+from motionnet_pl.data.clips import ClipSettings, clip_indices, scene_instance_ids
 from motionnet_pl.data.geometry import transform_points
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.nuscenes import NuScenesReader, PointCloudError
@@ -376,11 +377,15 @@ def test_unknown_category_dropping_every_clip_is_an_error_with_a_switch(
     import motionnet_pl.data.preprocess as pre
 
     seen = {}
-    monkeypatch.setattr(pre, "preprocess", lambda *a, **kw: seen.update(kw) or lenient)
+    monkeypatch.setattr(
+        pre, "preprocess", lambda root, out, st, **kw: seen.update(st=st) or lenient
+    )
     args = ["preprocess", "--root", str(mini_nuscenes.root), "--out", str(tmp_path / "cli")]
     assert cli_main([*args, "--no-strict-categories"]) == 0
-    assert seen["strict_categories"] is False
-    assert cli_main(args) == 0 and seen["strict_categories"] is True
+    assert seen["st"].strict_categories is False
+    assert cli_main(args) == 0 and seen["st"].strict_categories is True
+    # Without options the CLI's settings are ClipSettings' defaults, field for field.
+    assert seen["st"] == ClipSettings()
 
 
 def test_an_input_grid_too_large_for_the_machine_is_refused_before_any_write(
@@ -401,3 +406,33 @@ def test_an_input_grid_too_large_for_the_machine_is_refused_before_any_write(
         "--grid-crop\n"
     )
     assert not out.exists()
+
+
+def test_streaming_sees_the_occupancy_the_cache_holds(root, built):
+    """The one voxeliser (``data.bev``): the streaming predictor fed sweeps 14 .. 30 builds the
+    very input that the cache holds for the clip at sweep 30 (ego compensation, ego square)."""
+    from motionnet_pl.deploy.streaming import StreamingPredictor
+    from motionnet_pl.models.output import MotionNetOutput
+
+    out, _ = built
+    seen = []
+
+    def model(bev):
+        seen.append(bev[0].bool().numpy())
+        b, _, _, h, w = bev.shape
+        return MotionNetOutput(
+            disp=torch.zeros(b, 20, 2, h, w),
+            cls=torch.zeros(b, 5, h, w),
+            state=torch.zeros(b, 2, h, w),
+        )
+
+    reader = NuScenesReader(root)
+    sweeps = reader.lidar_sweeps(reader.scene_by_name("synth-0000")["token"])
+    sp = StreamingPredictor(model, ClipSettings(grid=GRID))
+    for sd in sweeps[14:31]:
+        result = sp.push(reader.load_points(sd), reader.sensor_to_global(sd))
+    assert result.history_complete
+    clip = cache.read_clip(cache.clip_path(out, "train", "synth-0000_0030"), (5, 13, 128, 128), 20)
+    occ = np.zeros(5 * 13 * 128 * 128, bool)
+    occ[clip["occ"]] = True
+    np.testing.assert_array_equal(seen[-1], occ.reshape(5, 13, 128, 128))

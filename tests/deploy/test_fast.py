@@ -4,34 +4,24 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 import torch
 from torch import nn
 
-from motionnet_pl.data.bev import occupancy
-from motionnet_pl.data.geometry import transform_points
-from motionnet_pl.data.grid import Grid
 from motionnet_pl.deploy.fast import (
     compile_for_inference,
     count_batchnorm,
     fold_batchnorm,
     fold_conv_bn,
 )
-from motionnet_pl.deploy.streaming import voxelise_frames
 from motionnet_pl.evaluation.metrics import MotionNetMetrics
 from motionnet_pl.models.blocks import ConvBnReLU2d
 from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.models.postprocess import suppress_jitter
-from tests.helpers import random_bn_model  # noqa: E402
+from tests.helpers import random_bev, random_bn_model  # noqa: E402
 
 # bf16 tolerance on every output: 2 % of the largest eager magnitude of that output.
 BF16_REL_TOL = 0.02
-
-
-def _bev(batch: int = 1, size: int = 32, seed: int = 1) -> torch.Tensor:
-    gen = torch.Generator().manual_seed(seed)
-    return (torch.rand(batch, 5, 13, size, size, generator=gen) < 0.05).float()
 
 
 def test_fold_conv_bn_hand_computed():
@@ -79,7 +69,7 @@ def test_fold_batchnorm_network_equal_and_original_untouched():
     # 2 stem + 4 x 2 encoder + 2 temporal + 4 x 2 decoder + 3 heads = 23 BatchNorms
     assert count_batchnorm(model) == 23
     assert count_batchnorm(folded) == 0
-    bev = _bev(batch=2)
+    bev = random_bev(batch=2, seed=1)
     with torch.no_grad():
         want, got = model(bev), folded(bev)
     for name in ("disp", "cls", "state"):
@@ -90,7 +80,7 @@ def test_fold_batchnorm_network_equal_and_original_untouched():
 
 def test_fp32_fast_path_matches_eager():
     model = random_bn_model()
-    bev = _bev()
+    bev = random_bev(seed=1)
     with torch.no_grad():
         want = model(bev)
     fast = compile_for_inference(model, precision="fp32", compile=False)
@@ -108,13 +98,13 @@ def test_compile_for_inference_sets_frame_by_frame_on_the_copy_only():
     fast = compile_for_inference(model, precision="fp32", compile=False, frame_by_frame=True)
     assert fast.settings.frame_by_frame and fast.module.backbone.runs_frame_by_frame
     assert model.backbone.frame_by_frame is False  # the caller's model is left as it was
-    bev = _bev(batch=2)
+    bev = random_bev(batch=2, seed=1)
     torch.testing.assert_close(fast(bev).disp, plain(bev).disp, rtol=0, atol=1e-6)
 
 
 def test_bf16_fast_path_within_tolerance_and_metrics():
     model = random_bn_model()
-    bev = _bev(batch=2)
+    bev = random_bev(batch=2, seed=1)
     with torch.no_grad():
         want = model(bev)
     got = compile_for_inference(model, precision="bf16", compile=False)(bev)
@@ -155,7 +145,7 @@ def test_compile_for_inference_rejects_bad_precision():
 @pytest.mark.slow
 def test_compiled_fast_path_matches_eager():
     model = random_bn_model()
-    bev = _bev()
+    bev = random_bev(seed=1)
     with torch.no_grad():
         want = model(bev)
     got = compile_for_inference(model, precision="fp32", compile=True)(bev)
@@ -166,7 +156,7 @@ def test_compiled_fast_path_matches_eager():
 
 def test_postprocessed_equals_eager_suppression_and_argmax():
     model = random_bn_model()
-    bev = _bev(batch=2)
+    bev = random_bev(batch=2, seed=1)
     with torch.no_grad():
         out = model(bev)
     for pp in ({"use_class": True, "use_state": True, "min_norm": 0.2}, {"use_class": False}):
@@ -180,53 +170,13 @@ def test_postprocessed_equals_eager_suppression_and_argmax():
 
 def test_fast_path_takes_uint8_channels_last_occupancy():
     model = random_bn_model()
-    bev = _bev()
+    bev = random_bev(seed=1)
     fast = compile_for_inference(model, precision="fp32", compile=False)
     occ = (bev > 0).to(torch.uint8).permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
     a, b = fast(bev), fast(occ)
     for name in ("disp", "cls", "state"):
         assert torch.equal(getattr(a, name), getattr(b, name)), name
         assert getattr(a, name).is_contiguous()
-
-
-def test_voxelise_frames_equals_occupancy_of_each_frame():
-    grid = Grid(x_range=(-4.0, 4.0), y_range=(-4.0, 4.0))
-    rng = np.random.default_rng(0)
-    frames = [rng.uniform(-5, 5, (300, 4)).astype(np.float32) for _ in range(3)]
-    # Points on the crop bounds (strict: dropped), on cell edges, on the lowest height bin.
-    frames[0][:4, :3] = [[-4.0, 0.0, 0.0], [4.0, 0.0, 0.0], [0.25, 0.5, -2.9], [0.0, 0.0, 1.9]]
-    frames.append(np.zeros((0, 3), dtype=np.float32))  # an empty sweep
-    got = voxelise_frames(frames, grid)
-    assert got.shape == (4, 32, 32, 13) and got.dtype == np.uint8
-    want = np.stack([occupancy(f, grid) for f in frames])  # [T, Z, H, W]
-    np.testing.assert_array_equal(got.transpose(0, 3, 1, 2).astype(bool), want)
-    # By hand: x 0.3 -> cell floor(1.2) + 16 = 17, y -0.1 -> -1 + 16 = 15,
-    # z 0.5 -> floor(1.25) - floor(-7.5) = 1 + 8 = 9.
-    one = voxelise_frames([np.array([[0.3, -0.1, 0.5]], dtype=np.float32)], grid)
-    assert np.argwhere(one).tolist() == [[0, 17, 15, 9]]
-    # The ego square: |x| < 1 and |y| < 1 dropped, (1.0, 0.5) kept (strict).
-    close = voxelise_frames(frames, grid, remove_close=1.0)
-    kept = [f[~((np.abs(f[:, 0]) < 1.0) & (np.abs(f[:, 1]) < 1.0))] for f in frames]
-    want = np.stack([occupancy(f, grid) for f in kept])
-    np.testing.assert_array_equal(close.transpose(0, 3, 1, 2).astype(bool), want)
-    assert close.sum() < got.sum()
-    edge = np.array([[1.0, 0.5, 0.0], [0.99, -0.99, 0.0]], dtype=np.float32)
-    assert voxelise_frames([edge], grid, remove_close=1.0).sum() == 1
-    # Frames moved by a rigid transform first: as transform_points, then occupancy.
-    yaw = 0.3
-    m = np.eye(4)
-    m[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
-    m[:3, 3] = [0.7, -1.1, 0.05]
-    moved = voxelise_frames(frames, grid, remove_close=1.0, transforms=[m, None, m, None])
-    ref = [transform_points(m, f) if k in (0, 2) else f for k, f in enumerate(frames)]
-    ref = [f[~((np.abs(f[:, 0]) < 1.0) & (np.abs(f[:, 1]) < 1.0))] for f in ref]
-    np.testing.assert_array_equal(
-        moved.transpose(0, 3, 1, 2).astype(bool), np.stack([occupancy(f, grid) for f in ref])
-    )
-    with pytest.raises(ValueError, match="frame 0"):
-        voxelise_frames([np.zeros((3, 2))], grid)
-    with pytest.raises(ValueError, match="2 transforms for 4 frames"):
-        voxelise_frames(frames, grid, transforms=[None, None])
 
 
 class _TinyNet(nn.Module):
@@ -258,7 +208,7 @@ def test_compiled_path_freezes_weights_into_fused_onednn_convs():
     with torch.no_grad():
         net.body.bn.running_mean.uniform_(-0.2, 0.2)
         net.body.bn.running_var.uniform_(0.5, 2.0)
-    bev = (torch.rand(1, 2, 3, 16, 16) < 0.2).float()
+    bev = random_bev(1, 2, 3, 16, density=0.2)
     with torch.no_grad():
         want = net(bev)
     fast = compile_for_inference(net, precision="fp32")

@@ -9,6 +9,7 @@ import torch
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.deploy.streaming import STAGES, StreamingPredictor
 from motionnet_pl.models.output import MotionNetOutput
+from tests.helpers import random_points
 
 # 32 x 32 cells of 0.25 m, 13 height bins: cell i = floor(x / 0.25) + 16, k = floor(z / 0.4) + 8.
 GRID = Grid(x_range=(-4.0, 4.0), y_range=(-4.0, 4.0))
@@ -145,10 +146,8 @@ def _streams_agree(fast: dict, tol: float) -> None:
             return net(bev)
 
     plain = StreamingPredictor(eager, grid=GRID, postprocess=pp)
-    rng = np.random.default_rng(0)
     for k in range(6):
-        pts = rng.uniform(-4, 4, (400, 3)).astype(np.float32)
-        pts[:, 2] = rng.uniform(-3, 2, 400)
+        pts = random_points(400, seed=k, half_extent=4.0, z_range=(-3.0, 2.0))
         a, b = fused.push(pts, _pose(0.3 * k)), plain.push(pts, _pose(0.3 * k))
         np.testing.assert_allclose(a.disp, b.disp, atol=tol, rtol=0)
         assert (a.cls == b.cls).mean() >= 0.99 and (a.state == b.state).mean() >= 0.99
@@ -163,3 +162,23 @@ def test_fused_fast_path_streams_like_the_eager_model():
 @pytest.mark.slow
 def test_compiled_fused_fast_path_streams_like_the_eager_model():
     _streams_agree({"precision": "fp32", "compile": True}, tol=1e-4)
+
+
+def test_frame_settings_come_from_clip_settings():
+    from motionnet_pl.data.clips import ClipSettings
+
+    sp = StreamingPredictor(Recorder(), ClipSettings(grid=GRID, num_frames=3, frame_spacing=2))
+    assert (sp.grid, sp.num_frames, sp.frame_spacing, sp.history) == (GRID, 3, 2, 5)
+    # Defaults: ClipSettings' (5 frames, 4 sweeps apart: 17 sweeps held).
+    assert StreamingPredictor(Recorder()).history == 17
+    with pytest.raises(ValueError, match="frame_spacing must be >= 1, got 0"):
+        StreamingPredictor(Recorder(), grid=GRID, frame_spacing=0)
+
+
+def test_the_voxeliser_keeps_its_old_path_for_a_release():
+    from motionnet_pl.data import bev
+    from motionnet_pl.deploy import streaming
+
+    for name in ("voxel_cells", "voxelise_frames", "fill_voxels"):
+        with pytest.warns(DeprecationWarning, match=f"moved to motionnet_pl.data.bev.{name}"):
+            assert getattr(streaming, name) is getattr(bev, name)

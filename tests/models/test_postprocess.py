@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from motionnet_pl.models.postprocess import suppress_jitter
+from motionnet_pl.models.postprocess import DEFAULT_JITTER, JitterSettings, suppress_jitter
 
 S = 20
 FG, BG = 1, 0
@@ -98,3 +98,20 @@ def test_shape_errors():
         suppress_jitter(disp, cls, state[:, :1])
     with pytest.raises(ValueError, match="abs_disp"):
         suppress_jitter(disp[:, :, :1], cls, state)
+
+
+def test_jitter_settings_are_the_defaults_of_suppress_jitter():
+    assert DEFAULT_JITTER == JitterSettings(use_class=True, use_state=True, min_norm=0.2)
+    disp, cls, state = _case()
+    by_default = suppress_jitter(disp, cls, state)
+    given = suppress_jitter(disp, cls, state, **JitterSettings.from_config(None).as_kwargs())
+    assert torch.equal(by_default, given)
+    assert _kept(given, disp) == [True, False, False, False, True]  # every rule on (_case)
+
+
+def test_jitter_settings_from_a_postprocess_config():
+    st = JitterSettings.from_config({"use_class": False, "min_norm": None})
+    assert st == JitterSettings(use_class=False, use_state=True, min_norm=None)
+    assert JitterSettings.from_config(st) is st
+    with pytest.raises(ValueError, match=r"postprocess: unknown key\(s\) \['min_nrom'\]"):
+        JitterSettings.from_config({"min_nrom": 0.3})

@@ -7,7 +7,8 @@ import math
 
 import pytest
 
-from motionnet_pl.tracking.report import PAPER_TABLE1, main, paper_row_for, report_sweep
+from motionnet_pl.evaluation.paper import paper_row_for, paper_rows
+from motionnet_pl.tracking.report import main, report_sweep
 
 ERRORS = {
     "err_static_mean": 0.01,
@@ -56,7 +57,7 @@ def test_paper_rows_match_by_name_case_insensitively():
     assert paper_row_for("MotionNet + L_s + L_ft + L_bt") == "MotionNet + Ls + Lft + Lbt"
     assert paper_row_for("MotionNet + {L} + MGDA") == "MotionNet + {L} + MGDA"
     # The numbers of SPEC section 5 for the full model.
-    full = PAPER_TABLE1["MotionNet + {L} + MGDA"]
+    full = paper_rows()["MotionNet + {L} + MGDA"]
     assert (full["err_static_mean"], full["err_fast_median"], full["mca"], full["oa"]) == (
         0.0201,
         0.6180,

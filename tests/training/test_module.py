@@ -13,7 +13,7 @@ from motionnet_pl.models.backbones.stpn import STPN
 from motionnet_pl.models.heads import MotionNetHeads
 from motionnet_pl.models.motionnet import MotionNet
 from motionnet_pl.training.module import MotionNetModule
-from tests.helpers import tiny_batch
+from tests.helpers import random_bev, tiny_batch
 
 
 class ConstantTerm(LossTerm):
@@ -189,8 +189,7 @@ def test_test_loop_can_run_the_deployment_path():
 def _pair_batch(b: int = 2) -> dict:
     """``b`` train pairs of 16 x 16 clips, float64; an instance in both clips of each pair."""
     first, second = tiny_batch(b), tiny_batch(b)
-    g = torch.Generator().manual_seed(1)
-    second["bev"] = (torch.rand(second["bev"].shape, generator=g) > 0.9).float()
+    second["bev"] = random_bev(*second["bev"].shape, density=0.1, seed=1)
     for clip in (first, second):
         clip["instance"][:, 4:8, 4:8] = 3
         for key in ("bev", "disp", "cat"):

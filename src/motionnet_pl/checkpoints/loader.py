@@ -49,6 +49,29 @@ def _read(path: Path) -> Any:
         ) from None
 
 
+def _open(path: Path, require: str | None = None) -> tuple[str, Any]:
+    """``(format, contents)`` of the checkpoint at ``path``: ``official`` (the authors' files,
+    ``models.official``) or ``lightning`` (a dict with ``state_dict``); anything else, or
+    another format than ``require``, is a ``CheckpointError`` naming what the file holds."""
+    from motionnet_pl.checkpoints.official import is_official_checkpoint
+
+    obj = _read(path)
+    if require != "lightning" and is_official_checkpoint(obj):
+        return "official", obj
+    if require == "official":
+        raise CheckpointError(
+            f"{path}: not an official checkpoint (no 'model_state_dict', nor the MGDA "
+            "scripts' 'encoder_state_dict' and 'head_state_dict')"
+        )
+    if not isinstance(obj, dict) or "state_dict" not in obj:
+        keys = list(obj)[:5] if isinstance(obj, dict) else type(obj).__name__
+        raise CheckpointError(
+            f"{path}: foreign checkpoint: expected a Lightning checkpoint with 'state_dict' "
+            f"or an official one with 'model_state_dict', found {keys}"
+        )
+    return "lightning", obj
+
+
 def describe_mismatch(expected: dict[str, torch.Tensor], got: dict[str, Any], limit: int = 5):
     """A readable list of missing / unexpected keys and shape differences."""
     missing = [k for k in expected if k not in got]
@@ -76,33 +99,15 @@ def load_weights(module: torch.nn.Module, path: str | Path, fmt: str = "auto") -
     path = Path(path)
     if fmt not in ("auto", "lightning", "official"):
         raise CheckpointError(f"checkpoint_format={fmt!r}: expected auto, lightning or official")
-    if fmt in ("auto", "official"):
-        from motionnet_pl.checkpoints.official import is_official_checkpoint
-
-        obj = _read(path)
-        if is_official_checkpoint(obj):
-            fmt = "official"
-        elif fmt == "official":
-            raise CheckpointError(
-                f"{path}: not an official checkpoint (no 'model_state_dict', nor the MGDA "
-                "scripts' 'encoder_state_dict' and 'head_state_dict')"
-            )
-    else:
-        obj = _read(path)
-    if fmt == "official":
+    found, obj = _open(path, require=None if fmt == "auto" else fmt)
+    if found == "official":
         from motionnet_pl.checkpoints.official import load_official_checkpoint
 
         net = load_official_checkpoint(path)
         state = {f"net.{k}": v for k, v in net.state_dict().items()}
     else:
-        if not isinstance(obj, dict) or "state_dict" not in obj:
-            keys = list(obj)[:5] if isinstance(obj, dict) else type(obj).__name__
-            raise CheckpointError(
-                f"{path}: foreign checkpoint: expected a Lightning checkpoint with 'state_dict' "
-                f"or an official one with 'model_state_dict', found {keys}"
-            )
         state = obj["state_dict"]
-        fmt = "lightning"
+    fmt = found
     expected = module.state_dict()
     problems = describe_mismatch(expected, state)
     if problems:
@@ -142,6 +147,19 @@ class LoadedNetwork:
     config: dict[str, Any] | None
     fmt: str
 
+    def clip_settings(self, **overrides: Any):
+        """The ``ClipSettings`` of the data config carried (grid, frames, spacing, ...; the
+        defaults where none is carried), then ``overrides``."""
+        from motionnet_pl.data.clips import ClipSettings
+
+        return ClipSettings.from_config((self.config or {}).get("data"), **overrides)
+
+    def jitter(self):
+        """The ``JitterSettings`` of the ``postprocess`` carried (the defaults where none is)."""
+        from motionnet_pl.models.postprocess import JitterSettings
+
+        return JitterSettings.from_config((self.config or {}).get("postprocess"))
+
 
 def read_checkpoint(path: str | Path) -> Any:
     """A checkpoint file read with ``weights_only=True``; ``CheckpointError`` if it cannot be."""
@@ -160,22 +178,15 @@ def load_network(path: str | Path | None, model_cfg: Any | None = None) -> Loade
     """
     from motionnet_pl.checkpoints.official import (
         build_official_architecture,
-        is_official_checkpoint,
         load_official_checkpoint,
     )
 
     if path is None:
         return LoadedNetwork(build_official_architecture().eval(), None, "random")
     path = Path(path)
-    obj = _read(path)
-    if is_official_checkpoint(obj):
+    fmt, obj = _open(path)
+    if fmt == "official":
         return LoadedNetwork(load_official_checkpoint(path), None, "official")
-    if not isinstance(obj, dict) or "state_dict" not in obj:
-        keys = list(obj)[:5] if isinstance(obj, dict) else type(obj).__name__
-        raise CheckpointError(
-            f"{path}: foreign checkpoint: expected a Lightning checkpoint with 'state_dict' "
-            f"or an official one with 'model_state_dict', found {keys}"
-        )
     carried = obj.get(CONFIG_KEY)
     state = {k[len("net.") :]: v for k, v in obj["state_dict"].items() if k.startswith("net.")}
     if model_cfg is None and carried is not None:

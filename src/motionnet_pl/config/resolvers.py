@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from omegaconf import OmegaConf
 
+from motionnet_pl.data.grid import cell_count
+
 
 def _cells(value_range: Any, size: Any) -> int:
     lo, hi = (float(v) for v in value_range)
-    return math.ceil(round((hi - lo) / float(size), 6))
+    return cell_count(lo, hi, size)
 
 
 def register_resolvers() -> None:

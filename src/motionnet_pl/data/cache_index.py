@@ -38,11 +38,7 @@ def build_config(
         "format": CACHE_FORMAT,
         "source_root": str(Path(root).resolve()),
         "version": version,
-        "grid": settings.grid.to_dict(),
-        "num_frames": settings.num_frames,
-        "frame_spacing": settings.frame_spacing,
-        "future_steps": settings.future_steps,
-        "ego_compensation": settings.ego_compensation,
+        **settings.cache_fields(),
         "train_pairs": train_pairs,
         "train_keyframe_stride": train_keyframe_stride,
         "eval_keyframe_stride": eval_keyframe_stride,
@@ -52,7 +48,6 @@ def build_config(
         # A named split is recorded; "auto" and given names add no key (older caches keep
         # their fingerprint; the names' hash above covers them all).
         **({"split": split} if split in ("release", "devkit", "root") else {}),
-        **settings.config_extra(),
     }
 
 

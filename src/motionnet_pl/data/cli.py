@@ -6,7 +6,11 @@ import argparse
 import json
 import sys
 
+from motionnet_pl.data.clips import DEFAULT_CLIP
 from motionnet_pl.data.grid import Grid
+from motionnet_pl.data.representation import REPRESENTATIONS
+from motionnet_pl.data.splits import SPLIT_CHOICES
+from motionnet_pl.data.sync import SYNC_MODES
 from motionnet_pl.errors import ArgumentParser
 
 
@@ -26,42 +30,51 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True, help="cache directory")
     c.add_argument("--version", default=None, help="v1.0-* folder (default: picked)")
     c.add_argument("--workers", type=int, default=1)
-    c.add_argument("--frames", type=int, default=5, help="input frames")
-    c.add_argument("--spacing", type=int, default=4, help="sweeps between input frames")
-    c.add_argument("--future", type=int, default=20, help="future steps (sweeps)")
+    # The defaults are ClipSettings' (its one home); the help says which field each sets.
+    d = DEFAULT_CLIP
+    c.add_argument("--frames", type=int, default=d.num_frames, help="input frames (num_frames)")
+    c.add_argument(
+        "--spacing", type=int, default=d.frame_spacing, help="sweeps between input frames"
+    )
+    c.add_argument("--future", type=int, default=d.future_steps, help="future steps (sweeps)")
     c.add_argument(
         "--no-ego-compensation", action="store_true", help="same as --sync none (older flag)"
     )
     c.add_argument(
         "--sync",
-        choices=("gt", "none", "icp"),
+        choices=SYNC_MODES,
         default=None,
         help="sweep synchronisation: ground-truth poses (default), none, or ICP (small_gicp)",
     )
     c.add_argument(
         "--representation",
-        choices=("bev", "voxel", "pillar"),
-        default="bev",
+        choices=REPRESENTATIONS,
+        default=d.representation,
         help="input: BEV occupancy (default), or points for the voxel / pillar encoders",
     )
     c.add_argument(
         "--input-voxel-scale",
         type=float,
         nargs=3,
-        default=(1.0, 1.0, 1.0),
+        default=d.input_voxel_scale,
         metavar=("SX", "SY", "SZ"),
         help="input voxel = --voxel x these factors (the target grid stays --voxel)",
     )
     c.add_argument(
-        "--max-points", type=int, default=0, help="points kept per frame (voxel/pillar; 0 = all)"
+        "--max-points",
+        type=int,
+        default=d.max_points,
+        help="points kept per frame (voxel/pillar; 0 = all)",
     )
-    c.add_argument("--grid-crop", type=float, default=32.0, help="half width of the x/y crop, m")
     c.add_argument(
-        "--voxel", type=float, nargs=3, default=(0.25, 0.25, 0.4), metavar=("X", "Y", "Z")
+        "--grid-crop", type=float, default=d.grid.x_range[1], help="half width of the x/y crop, m"
+    )
+    c.add_argument(
+        "--voxel", type=float, nargs=3, default=d.grid.voxel_size, metavar=("X", "Y", "Z")
     )
     c.add_argument(
         "--split",
-        choices=("auto", "release", "devkit", "root"),
+        choices=SPLIT_CHOICES,
         default="auto",
         help="scene split: the root's splits.json if present else the authors' (auto), the "
         "authors' (release), the earlier split by name (devkit), or root/splits.json (root)",
@@ -110,9 +123,7 @@ def _preprocess(args) -> None:
     from motionnet_pl.data.preprocess import preprocess
 
     crop = (-args.grid_crop, args.grid_crop)
-    manifest = preprocess(
-        args.root,
-        args.out,
+    settings = DEFAULT_CLIP.replace(
         grid=Grid(x_range=crop, y_range=crop, voxel_size=tuple(args.voxel)),
         num_frames=args.frames,
         frame_spacing=args.spacing,
@@ -123,6 +134,11 @@ def _preprocess(args) -> None:
         input_voxel_scale=tuple(args.input_voxel_scale),
         max_points=args.max_points,
         strict_categories=not args.no_strict_categories,
+    )
+    manifest = preprocess(
+        args.root,
+        args.out,
+        settings,
         workers=args.workers,
         progress=not args.no_progress,
         on_error=args.on_error,

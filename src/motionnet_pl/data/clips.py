@@ -3,12 +3,15 @@ building one from a scene's sweeps (``ClipBuilder``)."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from motionnet_pl.data.bev import occupancy
+from motionnet_pl.data.bev import EGO_SQUARE, occupancy
 from motionnet_pl.data.geometry import transform_boxes
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.nuscenes import (
@@ -28,6 +31,11 @@ from motionnet_pl.data.targets import compute_sparse_targets
 @dataclass(frozen=True)
 class ClipSettings:
     """What a clip is: grid, input frames and their spacing (sweeps), future steps (sweeps).
+
+    The one home of these settings and their defaults: the data config's keys of the same
+    names, ``motionnet-data preprocess``'s options, ``preprocess``, the DataModule and the
+    streaming predictor all build one of these (``from_config`` from a mapping such as the
+    data config a checkpoint carries).
 
     ``sync`` (``gt``, ``none``, ``icp``; None: from ``ego_compensation``, see
     ``sync.resolve_sync``) moves the past sweeps into the current frame; after construction it
@@ -51,6 +59,13 @@ class ClipSettings:
     strict_categories: bool = True
 
     def __post_init__(self) -> None:
+        if isinstance(self.grid, Mapping):  # a config's grid (its ``_target_`` left out)
+            grid = {k: v for k, v in self.grid.items() if not str(k).startswith("_")}
+            object.__setattr__(self, "grid", Grid(**grid))
+        if isinstance(self.icp, Mapping):
+            object.__setattr__(self, "icp", ICPSettings(**self.icp))
+        for name in ("num_frames", "frame_spacing", "future_steps", "max_points"):
+            object.__setattr__(self, name, int(getattr(self, name)))
         for name in ("num_frames", "frame_spacing", "future_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -63,6 +78,38 @@ class ClipSettings:
         input_grid(self.grid, scale)  # fails early on a scale no adapter can map
         if int(self.max_points) < 0:
             raise ValueError(f"max_points must be >= 0, got {self.max_points}")
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any] | None = None, **overrides: Any) -> ClipSettings:
+        """The settings of ``cfg`` (a mapping such as the data config; keys that are not fields
+        are ignored, missing ones take the defaults), then ``overrides`` (fields only)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ValueError(f"clip settings: unknown field(s) {unknown}; expected {sorted(names)}")
+        given = {k: v for k, v in dict(cfg or {}).items() if k in names}
+        return cls(**{**given, **overrides})
+
+    def replace(self, **changes: Any) -> ClipSettings:
+        """A copy with ``changes`` (fields only; an unknown name is refused by name)."""
+        if not changes:
+            return self
+        base = dataclasses.asdict(self) | {"grid": self.grid, "icp": self.icp}
+        if "sync" in changes and "ego_compensation" not in changes:
+            base["ego_compensation"] = True  # a new sync mode is not undone by the old flag
+        return type(self).from_config(base, **changes)
+
+    def cache_fields(self) -> dict:
+        """What these settings contribute to a cache's config (``cache_index.build_config``)
+        and what a run expects to find there (``load_cache``)."""
+        return {
+            "grid": self.grid.to_dict(),
+            "num_frames": self.num_frames,
+            "frame_spacing": self.frame_spacing,
+            "future_steps": self.future_steps,
+            "ego_compensation": self.ego_compensation,
+            **self.config_extra(),
+        }
 
     @property
     def shape(self) -> tuple[int, int, int, int]:
@@ -100,6 +147,9 @@ class ClipSettings:
         return extra
 
 
+DEFAULT_CLIP = ClipSettings()
+
+
 class ClipBuilder:
     """Builds the cache arrays of one clip from a reader; times its phases in ``timings`` (s)."""
 
@@ -128,7 +178,7 @@ class ClipBuilder:
         current = sweeps[s]
         t0 = time.perf_counter()
         frame_sweeps = [sweeps[s - st.frame_spacing * k] for k in range(st.num_frames - 1, -1, -1)]
-        frames, _ = synchronised_frames(r, frame_sweeps, st.sync, st.icp)
+        frames, _ = synchronised_frames(r, frame_sweeps, st.sync, st.icp, EGO_SQUARE)
         # The current frame's points (last) are also the target points: same close filter.
         points = frames[-1]
         pose = r.sensor_to_global(current)

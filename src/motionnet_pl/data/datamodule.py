@@ -10,7 +10,7 @@ from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 from torch.utils.data import DataLoader
 
 from motionnet_pl.data.cache_index import load_cache
-from motionnet_pl.data.clips import ClipSettings
+from motionnet_pl.data.clips import DEFAULT_CLIP, ClipSettings
 from motionnet_pl.data.dataset import ClipDataset, collate
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.preprocess import preprocess
@@ -48,9 +48,10 @@ class MotionNetDataModule(L.LightningDataModule):
     split.
     ``sync`` (gt, none, icp; None: from ``ego_compensation``),
     ``representation`` (bev, voxel, pillar), ``input_voxel_scale`` and ``max_points``: see
-    ``preprocess.ClipSettings``. ``cache_variant="auto"`` appends ``_<variant>`` to
-    ``cache_dir`` for non-default such settings (``cache_variant_name``), so that each gets its
-    own cache and the default keeps its folder; any other string is appended as given, "" none.
+    ``clips.ClipSettings`` (whose defaults these are; ``clip_settings`` holds them).
+    ``cache_variant="auto"`` appends ``_<variant>`` to ``cache_dir`` for non-default such
+    settings (``cache_variant_name``), so that each gets its own cache and the default keeps its
+    folder; any other string is appended as given, "" none.
     ``strict_categories`` False maps unknown category names to "others" (see ``preprocess``).
     """
 
@@ -60,10 +61,10 @@ class MotionNetDataModule(L.LightningDataModule):
         root: str | None = None,
         synthetic: dict | None = None,
         grid: Grid | dict | None = None,
-        num_frames: int = 5,
-        frame_spacing: int = 4,
-        future_steps: int = 20,
-        ego_compensation: bool = True,
+        num_frames: int = DEFAULT_CLIP.num_frames,
+        frame_spacing: int = DEFAULT_CLIP.frame_spacing,
+        future_steps: int = DEFAULT_CLIP.future_steps,
+        ego_compensation: bool = DEFAULT_CLIP.ego_compensation,
         workers: int = 1,
         splits: dict | None = None,
         split: str = "auto",
@@ -78,40 +79,32 @@ class MotionNetDataModule(L.LightningDataModule):
         train_clips: str = "all",
         limit_clips: int | None = None,
         progress: bool = True,
-        sync: str | None = None,
-        representation: str = "bev",
-        input_voxel_scale: tuple[float, float, float] | list[float] = (1.0, 1.0, 1.0),
-        max_points: int = 0,
+        sync: str | None = DEFAULT_CLIP.sync,
+        representation: str = DEFAULT_CLIP.representation,
+        input_voxel_scale: tuple[float, float, float]
+        | list[float] = DEFAULT_CLIP.input_voxel_scale,
+        max_points: int = DEFAULT_CLIP.max_points,
         cache_variant: str | None = "auto",
-        strict_categories: bool = True,
+        strict_categories: bool = DEFAULT_CLIP.strict_categories,
     ) -> None:
         super().__init__()
-        if isinstance(grid, Grid):
-            self._grid = grid
-        else:
-            self._grid = Grid(**dict(grid)) if grid else Grid()
         self.cache_dir = str(cache_dir)
         self.root = None if root is None else str(root)
         self.synthetic = None if synthetic is None else dict(synthetic)
-        self._num_frames = int(num_frames)
-        self.frame_spacing = int(frame_spacing)
-        self.future_steps = int(future_steps)
-        # Validates and resolves sync / representation / scale once, at construction.
+        # One ClipSettings from the arguments: validates and resolves sync / representation /
+        # scale once, at construction, and is what preprocess and load_cache are given.
         self.clip_settings = ClipSettings(
-            self._grid,
-            self._num_frames,
-            self.frame_spacing,
-            self.future_steps,
+            grid if grid is not None else Grid(),
+            num_frames,
+            frame_spacing,
+            future_steps,
             bool(ego_compensation),
             sync=sync,
             representation=representation,
-            input_voxel_scale=tuple(float(v) for v in input_voxel_scale),
-            max_points=int(max_points),
+            input_voxel_scale=tuple(input_voxel_scale),
+            max_points=max_points,
             strict_categories=bool(strict_categories),
         )
-        self.ego_compensation = self.clip_settings.ego_compensation
-        self.sync = self.clip_settings.sync
-        self.representation = self.clip_settings.representation
         variant = (
             cache_variant_name(self.clip_settings) if cache_variant == "auto" else cache_variant
         )
@@ -136,21 +129,34 @@ class MotionNetDataModule(L.LightningDataModule):
 
     @property
     def grid(self) -> Grid:
-        return self._grid
+        return self.clip_settings.grid
 
     @property
     def num_frames(self) -> int:
-        return self._num_frames
+        return self.clip_settings.num_frames
+
+    @property
+    def frame_spacing(self) -> int:
+        return self.clip_settings.frame_spacing
+
+    @property
+    def future_steps(self) -> int:
+        return self.clip_settings.future_steps
+
+    @property
+    def ego_compensation(self) -> bool:
+        return self.clip_settings.ego_compensation
+
+    @property
+    def sync(self) -> str:
+        return self.clip_settings.sync
+
+    @property
+    def representation(self) -> str:
+        return self.clip_settings.representation
 
     def _expected_config(self) -> dict:
-        return {
-            "grid": self._grid.to_dict(),
-            "num_frames": self._num_frames,
-            "frame_spacing": self.frame_spacing,
-            "future_steps": self.future_steps,
-            "ego_compensation": self.ego_compensation,
-            **self.clip_settings.config_extra(),
-        }
+        return self.clip_settings.cache_fields()
 
     def prepare_data(self) -> None:
         if self.root is None:
@@ -167,16 +173,7 @@ class MotionNetDataModule(L.LightningDataModule):
         preprocess(
             root,
             self.cache_dir,
-            grid=self._grid,
-            num_frames=self._num_frames,
-            frame_spacing=self.frame_spacing,
-            future_steps=self.future_steps,
-            ego_compensation=self.ego_compensation,
-            sync=self.sync,
-            representation=self.representation,
-            input_voxel_scale=self.clip_settings.input_voxel_scale,
-            max_points=self.clip_settings.max_points,
-            strict_categories=self.clip_settings.strict_categories,
+            self.clip_settings,
             workers=self.workers,
             splits=self.splits,
             split=self.split,

@@ -8,6 +8,14 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def cell_count(lo: float, hi: float, size: float) -> int:
+    """Cells of ``size`` metres over ``[lo, hi]``: ``ceil((hi - lo) / size)``, the quotient
+    rounded to 6 decimals first so that 64 / 0.25 is 256, not 257 (SPEC section 1: the height
+    axis has ceil(5 / 0.4) = 13 cells). The one home of this count (``Grid.shape_xyz``, the
+    config's ``${grid_cells:...}`` resolver)."""
+    return math.ceil(round((float(hi) - float(lo)) / float(size), 6))
+
+
 @dataclass(frozen=True)
 class Grid:
     """Crop (metres, sensor frame of the current sweep, strict bounds) and voxel size.
@@ -48,8 +56,7 @@ class Grid:
         """Cells along x, y, z: (H, W, Z)."""
         ranges = (self.x_range, self.y_range, self.z_range)
         return tuple(
-            math.ceil(round((hi - lo) / s, 6))
-            for (lo, hi), s in zip(ranges, self.voxel_size, strict=True)
+            cell_count(lo, hi, s) for (lo, hi), s in zip(ranges, self.voxel_size, strict=True)
         )  # type: ignore[return-value]
 
     @property
@@ -73,7 +80,7 @@ class Grid:
         """Integer (i, j, k) per point [N, 3] and the mask of points inside the crop and grid.
 
         Points outside the crop get an index too; callers keep ``mask`` rows only. One
-        ``axis_index`` per coordinate column (several times faster than on the [N, 3] block).
+        ``axis_index`` per coordinate column (faster than on the [N, 3] block).
         """
         p = np.asarray(points)[:, :3]
         idx = np.empty((len(p), 3), dtype=np.int64)

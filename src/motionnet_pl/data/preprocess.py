@@ -17,6 +17,7 @@ import logging
 import multiprocessing as mp
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from motionnet_pl.config.schema import ConfigError, memory_refusal
 from motionnet_pl.data import cache
@@ -35,7 +36,6 @@ from motionnet_pl.data.clips import (
     clip_indices,
     scene_instance_ids,
 )
-from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.nuscenes import (
     NuScenesCategoryError,
     NuScenesFormatError,
@@ -207,11 +207,7 @@ def _check_memory(settings: ClipSettings) -> None:
 def preprocess(
     root: str | Path,
     out: str | Path,
-    grid: Grid | None = None,
-    num_frames: int = 5,
-    frame_spacing: int = 4,
-    future_steps: int = 20,
-    ego_compensation: bool = True,
+    settings: ClipSettings | None = None,
     splits: dict[str, list[str]] | None = None,
     workers: int = 1,
     progress: bool = True,
@@ -223,24 +219,20 @@ def preprocess(
     history_eval: int = 25,
     on_error: str = "skip",
     version: str | None = None,
-    sync: str | None = None,
-    representation: str = "bev",
-    input_voxel_scale: tuple[float, float, float] = (1.0, 1.0, 1.0),
-    max_points: int = 0,
-    strict_categories: bool = True,
+    **clip_fields: Any,
 ) -> dict:
     """Build (or complete) the clip cache of a nuScenes-format dataset; returns the manifest.
 
-    ``root`` is the dataset root, ``out`` the cache directory. ``splits`` maps split -> scene
-    names; without it ``split`` names one (``SPLIT_CHOICES``; "auto": ``root/splits.json`` if
-    present, else the authors' split), resolved to names here and recorded in the cache
-    config. Listed scenes that the dataset lacks are reported once per split in ``skipped``.
-    Keyframe strides are in keyframes (1 = 2 Hz), ``history_*`` in sweeps including the
-    current one.
+    ``root`` is the dataset root, ``out`` the cache directory, ``settings`` what a clip is
+    (``ClipSettings``; None: the defaults). ``clip_fields`` (``grid=...``, ``num_frames=...``:
+    any ``ClipSettings`` field) change single settings of it, the keyword form of scripts and
+    tests. ``splits`` maps split -> scene names; without it ``split`` names one
+    (``SPLIT_CHOICES``; "auto": ``root/splits.json`` if present, else the authors' split),
+    resolved to names here and recorded in the cache config. Listed scenes that the dataset
+    lacks are reported once per split in ``skipped``. Keyframe strides are in keyframes
+    (1 = 2 Hz), ``history_*`` in sweeps including the current one.
     ``on_error="skip"`` records a bad scene or clip in ``skipped`` with its reason; ``"raise"``
     lets the error propagate. A cache built with another config is refused (``CacheError``).
-    ``sync``, ``representation``, ``input_voxel_scale``, ``max_points`` and
-    ``strict_categories``: see ``ClipSettings``.
 
     One process at a time builds a cache: a second one waits for the first (``utils.locks``),
     then finds its clips and reuses them. A cache that is already complete is only read (it
@@ -251,18 +243,12 @@ def preprocess(
         raise ValueError(f"on_error must be 'skip' or 'raise', got {on_error!r}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    settings = ClipSettings(
-        grid or Grid(),
-        num_frames,
-        frame_spacing,
-        future_steps,
-        ego_compensation,
-        sync=sync,
-        representation=representation,
-        input_voxel_scale=tuple(input_voxel_scale),
-        max_points=max_points,
-        strict_categories=strict_categories,
-    )
+    if settings is not None and not isinstance(settings, ClipSettings):
+        raise TypeError(
+            f"preprocess: settings must be a ClipSettings, got {type(settings).__name__} "
+            "(pass a grid as grid=...)"
+        )
+    settings = (settings or ClipSettings()).replace(**clip_fields)
     _check_memory(settings)
     out = Path(out)
     reader = _reader(root, version, settings)

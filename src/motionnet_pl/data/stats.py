@@ -27,22 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
+from motionnet_pl.data.bev import voxel_cells
 from motionnet_pl.data.classes import CLASS_NAMES, category_to_class
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.nuscenes import NuScenesFormatError, NuScenesReader, read_pcd_bin
+from motionnet_pl.evaluation.paper import paper_rows
 
 RANGE_BINS = (0.0, 10.0, 20.0, 32.0, 50.0, np.inf)
 RANGE_LABELS = ("[0,10)", "[10,20)", "[20,32)", "[32,50)", "[50,inf)")
 SPEED_PERCENTILES = (10, 50, 90)
-# Paper Table 1, Static Model row: slow / fast mean and median, metres (SPEC section 7).
-PAPER_STATIC_MODEL = {
-    "err_static_mean": 0.0,
-    "err_static_median": 0.0,
-    "err_slow_mean": 0.61,
-    "err_slow_median": 0.10,
-    "err_fast_mean": 8.65,
-    "err_fast_median": 8.14,
-}
 
 
 def point_stats(points: np.ndarray, grid: Grid | None = None) -> dict:
@@ -55,9 +48,7 @@ def point_stats(points: np.ndarray, grid: Grid | None = None) -> dict:
     grid = grid or Grid()
     p = np.asarray(points, dtype=np.float64)[:, :3]
     r = np.hypot(p[:, 0], p[:, 1])
-    idx, inside = grid.cell_index(p)
-    idx = idx[inside]
-    flat = np.unique((idx[:, 0] * grid.W + idx[:, 1]) * grid.Z + idx[:, 2])
+    flat = np.unique(voxel_cells([p], grid)[0])  # into [H, W, Z]
     layers = np.bincount(flat % grid.Z, minlength=grid.Z)
     z5, z50, z95 = np.percentile(p[:, 2], (5, 50, 95)) if len(p) else (np.nan,) * 3
     return {
@@ -289,9 +280,9 @@ def format_stats(stats: dict, reference: dict | None = None) -> str:
         row(f"range fraction {label} m", "range_fraction", 3, i)
     row("occupied voxels", "occupied_voxels", 0)
     for i in range(len(sw["occupied_voxels_per_z"])):
-        lo = Grid().z_range[0] + 0.0
-        z0 = (np.floor(lo / Grid().voxel_size[2]) + i) * Grid().voxel_size[2]
-        row(f"occupied voxels, z layer {i} [{z0:.1f}, {z0 + 0.4:.1f}) m", "occupied_voxels_per_z",
+        dz = Grid().voxel_size[2]
+        z0 = (np.floor(Grid().z_range[0] / dz) + i) * dz
+        row(f"occupied voxels, z layer {i} [{z0:.1f}, {z0 + dz:.1f}) m", "occupied_voxels_per_z",
             0, i)  # fmt: skip
     row("occupied BEV cells", "occupied_bev_cells", 0)
 
@@ -331,8 +322,8 @@ def format_stats(stats: dict, reference: dict | None = None) -> str:
         ]
         keys = [f"err_{g}_{s}" for g in ("static", "slow", "fast") for s in ("mean", "median")]
         lines.append("| this root | " + " | ".join(_fmt(sm[k]) for k in keys) + " |")
-        lines.append("| paper (Table 1) | " + " | ".join(_fmt(PAPER_STATIC_MODEL[k])
-                                                      for k in keys) + " |")  # fmt: skip
+        paper = paper_rows()["Static Model"]
+        lines.append("| paper (Table 1) | " + " | ".join(_fmt(paper[k]) for k in keys) + " |")
         lines.append("")
         lines.append("cells per group: " + ", ".join(f"{g} {n:,}" for g, n in
                                                      sm["group_cells"].items()))  # fmt: skip

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from motionnet_pl.data.clips import DEFAULT_CLIP
 from motionnet_pl.deploy.fast import fold_batchnorm
 from motionnet_pl.errors import ArgumentParser, friendly_errors
 
@@ -42,7 +43,11 @@ class TupleOutput(nn.Module):
 
 
 def example_input(
-    num_frames: int = 5, height_bins: int = 13, size: int = 256, batch: int = 1, seed: int = 0
+    num_frames: int = DEFAULT_CLIP.num_frames,
+    height_bins: int = DEFAULT_CLIP.grid.Z,
+    size: int = DEFAULT_CLIP.grid.H,
+    batch: int = 1,
+    seed: int = 0,
 ) -> torch.Tensor:
     """A random occupancy ``bev [batch, T, Z, size, size]`` (about 1 % of voxels set)."""
     gen = torch.Generator().manual_seed(seed)
@@ -158,7 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--random-init", action="store_true", help="random weights (a smoke test)")
     p.add_argument("--format", choices=FORMATS, default="onnx")
     p.add_argument("--out", required=True, help="output file (.onnx or .pt)")
-    p.add_argument("--grid", type=int, default=256, help="H = W of the example input, cells")
+    p.add_argument(
+        "--grid", type=int, default=DEFAULT_CLIP.grid.H, help="H = W of the example input, cells"
+    )
     p.add_argument("--no-fold-bn", action="store_true", help="export BatchNorm as it is")
     p.add_argument("--atol", type=float, default=DEFAULT_ATOL, help="check tolerance")
     return p

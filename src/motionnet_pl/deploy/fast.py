@@ -3,8 +3,7 @@ streaming predictor that takes one LiDAR sweep at a time.
 
 ``compile_for_inference(model, ...)`` returns a callable ``bev [B, T, Z, H, W] -> MotionNetOutput``
 (fp32 outputs whatever the compute precision) that leaves the given model untouched.
-``StreamingPredictor`` keeps a ring buffer of past sweeps, compensates ego motion, voxelises,
-runs the fast model and suppresses jitter, timing each stage.
+``deploy.streaming.StreamingPredictor`` runs it one sweep at a time.
 """
 
 from __future__ import annotations
@@ -19,7 +18,7 @@ from torch import nn
 
 from motionnet_pl.models.layout import bev_channels_last, to_channels_last
 from motionnet_pl.models.output import MotionNetOutput
-from motionnet_pl.models.postprocess import suppress_jitter
+from motionnet_pl.models.postprocess import JitterSettings, suppress_jitter
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -144,9 +143,9 @@ class _Postprocessed(_Prepared):
     ``[B, H, W]`` (int64), computed in the same graph as the network
     (``postprocess.suppress_jitter``)."""
 
-    def __init__(self, net: nn.Module, channels_last: bool, postprocess: dict):
+    def __init__(self, net: nn.Module, channels_last: bool, postprocess: JitterSettings):
         super().__init__(net, channels_last)
-        self.postprocess = dict(postprocess)
+        self.postprocess = postprocess.as_kwargs()
 
     def forward(self, bev: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         out = self.features(bev)
@@ -155,7 +154,7 @@ class _Postprocessed(_Prepared):
         if out.relative:
             disp = cumulative_steps(disp)
         disp = suppress_jitter(disp, cls, state, **self.postprocess)
-        # Left in the network's channels-last order: a contiguous copy costs ~10 % of the call.
+        # Left in the network's channels-last order: a contiguous copy would be a pass of its own.
         return disp, cls.argmax(dim=1), state.argmax(dim=1)
 
 
@@ -216,12 +215,13 @@ class FastPredictor:
         return self._run(self._forward, bev)
 
     def postprocessed(
-        self, **postprocess
+        self, settings: JitterSettings | None = None, **postprocess
     ) -> Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
         """``bev -> (abs_disp [B, S, 2, H, W] fp32, cls [B, H, W], state [B, H, W])``: the
-        network, ``suppress_jitter(**postprocess)`` and the argmax in one graph (compiled when
-        this predictor is)."""
-        fn = self._compiled(_Postprocessed(self.module, self.settings.channels_last, postprocess))
+        network, ``suppress_jitter`` (``settings``, or its fields as keywords) and the argmax
+        in one graph (compiled when this predictor is)."""
+        jitter = JitterSettings.from_config(settings or postprocess)
+        fn = self._compiled(_Postprocessed(self.module, self.settings.channels_last, jitter))
         return lambda bev: self._run(fn, bev)
 
     def __repr__(self) -> str:
@@ -248,14 +248,14 @@ def compile_for_inference(
         channels_last: convolution weights and the input in channels-last order (oneDNN's
             native layout on CPU, tensor cores' on GPU).
         fold_bn: fold every BatchNorm into its convolution (``fold_batchnorm``).
-        compile: wrap in ``torch.compile``; the first call compiles (tens of seconds on CPU).
+        compile: wrap in ``torch.compile``; the first call compiles.
             With inductor, freezing (weights as constants, prepacked for oneDNN) is on.
         device: where to run; default: where the model's parameters are.
         frame_by_frame: set ``frame_by_frame`` on every submodule that has the attribute
-            (``STPN``: the stem and the first level one frame at a time, same values). On this
-            shared 2-core host it is 8-17 % slower while the host is quiet and about 10 %
-            faster while other tenants contend for its caches (BENCHMARKS.md), so it is off by
-            default: a dedicated deployment machine is the quiet case.
+            (``STPN``: the stem and the first level one frame at a time, same values). On a
+            shared host it is slower while the host is quiet and faster while other tenants
+            contend for its caches (BENCHMARKS.md), so it is off by default: a dedicated
+            deployment machine is the quiet case.
 
     Tolerances (tests/test_inference.py): fp32 with every option within 1e-4 absolute of
     eager fp32 on the motion output; bf16 within a few 1e-2 on logits and motion of a

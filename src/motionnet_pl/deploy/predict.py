@@ -26,6 +26,7 @@ sweep is written to ``<out>/predictions.npz`` (loadable with ``allow_pickle=Fals
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -120,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--half-extent",
         type=float,
         default=None,
-        help="crop half side, metres (default: the checkpoint's grid, else 32)",
+        help="crop half side, metres (default: the checkpoint's grid, else ClipSettings')",
     )
     p.add_argument("--precision", choices=("fp32", "bf16"), default="bf16")
     p.add_argument("--no-compile", action="store_true", help="skip torch.compile")
@@ -147,21 +148,24 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--every must be >= 1, got {args.every}")
     loaded = load_network(None if args.random_init else args.ckpt)
     net = loaded.net
-    carried = ((loaded.config or {}).get("data") or {}).get("grid")
+    # The frame settings and jitter suppression the network was trained with (its checkpoint's
+    # config; an older checkpoint without one: the defaults, and the backbone's frame count).
+    overrides = {} if (loaded.config or {}).get("data") else {"num_frames": net.backbone.num_frames}
     if args.half_extent is not None:
         half = float(args.half_extent)
-        grid = Grid(x_range=(-half, half), y_range=(-half, half))
-    elif carried:
-        grid = Grid(**{k: v for k, v in carried.items() if not k.startswith("_")})
-    else:
-        grid = Grid()
+        carried = loaded.clip_settings().grid
+        overrides["grid"] = dataclasses.replace(
+            carried, x_range=(-half, half), y_range=(-half, half)
+        )
+    settings = loaded.clip_settings(**overrides)
+    grid = settings.grid
     if not args.release_memory:
         # The same buffers every sweep: keep them instead of page-faulting them in again.
         keep_freed_memory()
     predictor = StreamingPredictor(
         net,
-        grid=grid,
-        num_frames=net.backbone.num_frames,
+        settings,
+        postprocess=loaded.jitter(),
         fast={"precision": args.precision, "compile": not args.no_compile},
     )
     reader = NuScenesReader(args.root, args.version)

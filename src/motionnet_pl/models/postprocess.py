@@ -1,17 +1,58 @@
-"""Jitter suppression of the predicted motion at inference (SPEC section 3)."""
+"""Jitter suppression of the predicted motion at inference (SPEC section 3).
+
+``JitterSettings`` is the one Python home of its settings and their defaults (the config's
+``postprocess`` group holds the same keys); the LightningModule, the fast path, the streaming
+predictor and the tools read a checkpoint's ``postprocess`` through ``JitterSettings.from_config``.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
 import torch
+
+
+@dataclass(frozen=True)
+class JitterSettings:
+    """Which rules zero a cell's motion (``suppress_jitter``): background class
+    (``use_class``), static state (``use_state``), a 1 s displacement of at most ``min_norm``
+    metres (None: no such rule)."""
+
+    use_class: bool = True
+    use_state: bool = True
+    min_norm: float | None = 0.2
+
+    @classmethod
+    def from_config(cls, cfg: JitterSettings | Mapping[str, Any] | None) -> JitterSettings:
+        """The settings of a ``postprocess`` mapping (missing keys: the defaults; None: all
+        defaults). An unknown key is refused by name."""
+        if isinstance(cfg, JitterSettings):
+            return cfg
+        given = dict(cfg or {})
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(given) - set(names))
+        if unknown:
+            raise ValueError(f"postprocess: unknown key(s) {unknown}; expected some of {names}")
+        return cls(**given)
+
+    def as_kwargs(self) -> dict[str, Any]:
+        """``suppress_jitter`` keyword arguments."""
+        return dataclasses.asdict(self)
+
+
+DEFAULT_JITTER = JitterSettings()
 
 
 def suppress_jitter(
     abs_disp: torch.Tensor,
     cls_logits: torch.Tensor,
     state_logits: torch.Tensor | None = None,
-    use_class: bool = True,
-    use_state: bool = True,
-    min_norm: float | None = 0.2,
+    use_class: bool = DEFAULT_JITTER.use_class,
+    use_state: bool = DEFAULT_JITTER.use_state,
+    min_norm: float | None = DEFAULT_JITTER.min_norm,
 ) -> torch.Tensor:
     """Zero the motion, at all steps, of cells whose prediction is most likely jitter.
 

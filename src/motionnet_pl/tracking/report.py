@@ -10,172 +10,32 @@ from __future__ import annotations
 
 import csv
 import math
-import re
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
 from motionnet_pl.evaluation.metrics import horizon_keys
+from motionnet_pl.evaluation.paper import PAPER_SUFFIX, metric_keys, paper_row_for, paper_rows
 from motionnet_pl.evaluation.table import format_horizon_table, format_table
 
 NAN = float("nan")
 
-# The paper's Table 1 (nuScenes, 1 s horizon): errors in metres, accuracies as fractions,
-# seconds per clip. The one place for the paper's numbers.
-PAPER_TABLE1: dict[str, dict[str, float]] = {
-    name: {
-        "err_static_mean": v[0],
-        "err_static_median": v[1],
-        "err_slow_mean": v[2],
-        "err_slow_median": v[3],
-        "err_fast_mean": v[4],
-        "err_fast_median": v[5],
-        "acc_background": v[6] / 100,
-        "acc_vehicle": v[7] / 100,
-        "acc_pedestrian": v[8] / 100,
-        "acc_bicycle": v[9] / 100,
-        "acc_others": v[10] / 100,
-        "mca": v[11] / 100,
-        "oa": v[12] / 100,
-        **({} if math.isnan(v[13]) else {"s_per_clip": v[13]}),
-    }
-    for name, v in {
-        "Static Model": (0, 0, 0.6111, 0.0971, 8.6517, 8.1412, *[NAN] * 8),
-        "MotionNet": (
-            0.0256,
-            0,
-            0.2565,
-            0.0962,
-            1.0744,
-            0.7332,
-            97.3,
-            91.1,
-            76.2,
-            20.6,
-            66.1,
-            70.3,
-            96.1,
-            0.019,
-        ),
-        "MotionNet + Ls": (
-            0.0256,
-            0,
-            0.2488,
-            0.0958,
-            1.0110,
-            0.7001,
-            97.5,
-            91.3,
-            76.2,
-            23.7,
-            67.6,
-            71.2,
-            96.3,
-            0.019,
-        ),
-        "MotionNet + Lft": (
-            0.0252,
-            0,
-            0.2515,
-            0.0962,
-            1.0360,
-            0.7136,
-            97.6,
-            90.6,
-            75.3,
-            21.9,
-            65.2,
-            70.1,
-            96.3,
-            0.019,
-        ),
-        "MotionNet + Lbt": (
-            0.0240,
-            0,
-            0.2530,
-            0.0960,
-            1.0399,
-            0.7131,
-            97.5,
-            91.1,
-            74.6,
-            25.2,
-            68.0,
-            71.3,
-            96.3,
-            0.019,
-        ),
-        "MotionNet + Ls + Lft + Lbt": (
-            0.0239,
-            0,
-            0.2467,
-            0.0961,
-            1.0109,
-            0.6994,
-            97.6,
-            90.7,
-            77.2,
-            25.8,
-            65.1,
-            71.3,
-            96.3,
-            0.019,
-        ),
-        "MotionNet + MGDA": (
-            0.0222,
-            0,
-            0.2366,
-            0.0953,
-            0.9675,
-            0.6639,
-            97.1,
-            90.5,
-            78.4,
-            22.1,
-            67.4,
-            71.1,
-            95.7,
-            0.019,
-        ),
-        "MotionNet + {L} + MGDA": (
-            0.0201,
-            0,
-            0.2292,
-            0.0952,
-            0.9454,
-            0.6180,
-            97.0,
-            90.7,
-            77.7,
-            19.7,
-            66.3,
-            70.3,
-            95.8,
-            0.019,
-        ),
-    }.items()  # fmt: skip
-}
-
-METRIC_KEYS: tuple[str, ...] = tuple(k for k in PAPER_TABLE1["MotionNet"] if k != "s_per_clip")
+METRIC_KEYS: tuple[str, ...] = metric_keys()
 ERROR_KEYS: tuple[str, ...] = tuple(k for k in METRIC_KEYS if k.startswith("err_"))
-PAPER_SUFFIX = " (paper)"
 
 
-def paper_row_for(*names: str | None) -> str | None:
-    """The paper's Table 1 row that one of ``names`` matches, or None.
-
-    Case, spaces, underscores and braces are ignored: ``MotionNet + L_s`` matches
-    ``MotionNet + Ls``.
-    """
-
-    def key(name: str) -> str:
-        return re.sub(r"[^a-z0-9+]", "", name.lower())
-
-    table = {key(k): k for k in PAPER_TABLE1}
-    for name in names:
-        if name and key(name) in table:
-            return table[key(name)]
-    return None
+def __getattr__(name: str) -> Any:
+    # The paper's table lived here as a literal before it became a resource (one release).
+    if name == "PAPER_TABLE1":
+        warnings.warn(
+            f"{__name__}.PAPER_TABLE1 moved to motionnet_pl.evaluation.paper.paper_rows(); the "
+            "old name will be removed in the next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return paper_rows()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def run_metrics(run: Any) -> dict[str, float]:
@@ -242,7 +102,7 @@ def sweep_rows(runs: list[Any]) -> tuple[dict[str, dict[str, float]], list[dict[
             matched.append(paper)
     for paper in matched:
         name = paper + PAPER_SUFFIX
-        rows[name] = dict(PAPER_TABLE1[paper])
+        rows[name] = paper_rows()[paper]
         records.append({"method": name, "source": "paper", "run_id": "", "paper_row": paper})
     return rows, records
 

@@ -22,7 +22,7 @@ from motionnet_pl.data.dataset import concat_clips
 from motionnet_pl.evaluation.metrics import MotionNetMetrics
 from motionnet_pl.models.layout import bev_channels_last, to_channels_last
 from motionnet_pl.models.output import MotionNetOutput
-from motionnet_pl.models.postprocess import suppress_jitter
+from motionnet_pl.models.postprocess import JitterSettings, suppress_jitter
 
 
 class MotionNetModule(L.LightningModule):
@@ -33,7 +33,8 @@ class MotionNetModule(L.LightningModule):
         losses: loss terms, a list or a name -> term mapping (Hydra gives a mapping).
         optimizer: ``params -> torch.optim.Optimizer`` (a Hydra partial).
         scheduler: ``optimizer -> LRScheduler`` or None (a Hydra partial).
-        postprocess: jitter-suppression settings (``use_class``, ``use_state``, ``min_norm``).
+        postprocess: jitter-suppression settings (``JitterSettings`` or its mapping; None:
+            its defaults).
         metrics: ``MotionNetMetrics`` keyword arguments (``border``, ...).
         speed_warmup: test batches of size 1 skipped before timing inference.
         channels_last: keep the convolution weights and the BEV input in channels-last memory
@@ -58,7 +59,7 @@ class MotionNetModule(L.LightningModule):
         losses: Sequence[Any] | Mapping[str, Any],
         optimizer: Callable[..., torch.optim.Optimizer],
         scheduler: Callable[..., Any] | None = None,
-        postprocess: Mapping[str, Any] | None = None,
+        postprocess: JitterSettings | Mapping[str, Any] | None = None,
         metrics: Mapping[str, Any] | None = None,
         speed_warmup: int = 2,
         mgda: Any | None = None,
@@ -97,7 +98,7 @@ class MotionNetModule(L.LightningModule):
             mgda.check_tasks(list(dict.fromkeys(self._task_of(t) for t in terms)))
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
-        self.postprocess_cfg = dict(postprocess or {})
+        self.jitter = JitterSettings.from_config(postprocess)
         metric_kwargs = dict(metrics or {})
         self.val_metrics = MotionNetMetrics(**metric_kwargs)
         self.test_metrics = MotionNetMetrics(**metric_kwargs)
@@ -191,7 +192,7 @@ class MotionNetModule(L.LightningModule):
     def predict_abs_disp(self, outputs: MotionNetOutput) -> torch.Tensor:
         """Absolute, jitter-suppressed displacement ``[B, 20, 2, H, W]``."""
         return suppress_jitter(
-            outputs.absolute_disp(), outputs.cls, outputs.state, **self.postprocess_cfg
+            outputs.absolute_disp(), outputs.cls, outputs.state, **self.jitter.as_kwargs()
         )
 
     def _evaluate(

@@ -5,7 +5,6 @@ from __future__ import annotations
 import shutil
 import sys
 from pathlib import Path
-from typing import Any
 
 import matplotlib.pyplot as plt  # noqa: E402
 
@@ -16,30 +15,24 @@ from motionnet_pl.vis.bev import batch_panels, class_map, draw_bev
 
 # --------------------------------------------------------------------------- scene animations
 def _load_net(ckpt: str | None):
-    """A module predicting with the network of ``ckpt`` (``checkpoints.load_network``) and the
-    jitter suppression it carries, or None."""
+    """``bev -> (cls logits, jitter-suppressed absolute displacement)`` with the network of
+    ``ckpt`` and the jitter suppression it carries (``checkpoints.load_network``), or None."""
     if ckpt is None:
         return None
     import torch
 
     from motionnet_pl.checkpoints.loader import load_network
-    from motionnet_pl.training.module import MotionNetModule
+    from motionnet_pl.models.postprocess import suppress_jitter
 
     loaded = load_network(ckpt)
-    postprocess = (loaded.config or {}).get("postprocess")
-    module = MotionNetModule(
-        loaded.net, losses=[_NoLoss()], optimizer=torch.optim.Adam, postprocess=postprocess
-    )
-    return module.eval()
+    jitter = loaded.jitter().as_kwargs()
 
+    def predict(bev: torch.Tensor):
+        with torch.no_grad():
+            out = loaded.net(bev)
+        return out.cls, suppress_jitter(out.absolute_disp(), out.cls, out.state, **jitter)
 
-class _NoLoss:
-    """A placeholder loss term: the animation only runs inference."""
-
-    name, weight = "none", 0.0
-
-    def __call__(self, outputs: Any, batch: Any) -> Any:
-        return 0.0
+    return predict
 
 
 def animate_scene(
@@ -57,7 +50,6 @@ def animate_scene(
     Frames are ``bev_pair_figure`` pictures (ground truth, and the prediction of ``ckpt`` when
     given) in clip order. ``scene`` None: the first scene of the split.
     """
-    import torch
     from matplotlib import animation
 
     from motionnet_pl.data.cache_index import load_cache
@@ -80,9 +72,9 @@ def animate_scene(
     if not indices:
         raise ValueError(f"{cache_dir}: no clips of scene {scene!r} in {split}; have {scenes}")
     indices = indices[:limit] if limit else indices
-    module = _load_net(ckpt)
+    predict = _load_net(ckpt)
 
-    fig = plt.figure(figsize=(8.0 if module else 4.0, 4.0), dpi=dpi)
+    fig = plt.figure(figsize=(8.0 if predict else 4.0, 4.0), dpi=dpi)
     writer = (
         animation.PillowWriter(fps=fps) if out.suffix == ".gif" else animation.FFMpegWriter(fps=fps)
     )
@@ -91,10 +83,8 @@ def animate_scene(
         for i in indices:
             batch = collate([dataset[i]])
             pred_cls = pred_disp = None
-            if module is not None:
-                with torch.no_grad():
-                    outputs = module(batch["bev"])
-                pred_cls, pred_disp = outputs.cls, module.predict_abs_disp(outputs)
+            if predict is not None:
+                pred_cls, pred_disp = predict(batch["bev"])
             gt, pred = batch_panels(batch, 0, pred_cls, pred_disp)
             fig.clear()
             panels = 1 if pred is None else 2
