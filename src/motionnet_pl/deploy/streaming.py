@@ -188,7 +188,4 @@ class StreamingPredictor:
 
 # The voxeliser lived here before it became the preprocessing's too (one release, with a
 # DeprecationWarning).
-__getattr__ = moved_names(
-    __name__,
-    {name: "motionnet_pl.data.bev" for name in ("voxel_cells", "voxelise_frames", "fill_voxels")},
-)
+__getattr__ = moved_names(__name__)
