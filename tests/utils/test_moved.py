@@ -62,6 +62,5 @@ def test_every_moved_name_is_served_by_its_old_module_from_its_new_home():
         for old, names in table.items():
             module = importlib.import_module(old)
             for name, new in names.items():
-                assert getattr(module, name) == getattr(importlib.import_module(new), name), (
-                    f"{old}.{name} -> {new}"
-                )
+                got, want = getattr(module, name), getattr(importlib.import_module(new), name)
+                assert got is want or got == want, f"{old}.{name} -> {new}"
