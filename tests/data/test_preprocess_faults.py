@@ -27,6 +27,16 @@ def world(tmp_path_factory):
     return root
 
 
+@pytest.fixture(scope="module")
+def small_world(tmp_path_factory):
+    """One scene: enough clips for the disk to refuse after the second."""
+    from motionnet_pl.data.synth import generate_dataset
+
+    root = tmp_path_factory.mktemp("small_world")
+    generate_dataset(root, num_scenes=1, seed=1, duration_s=3.5, progress=False, splits=(1, 0, 0))
+    return root
+
+
 def _preprocess(world, out, **kw):
     return subprocess.run(
         [str(BIN / "motionnet-data"), "preprocess", "--root", str(world), "--out", str(out), *ARGS],
@@ -41,6 +51,7 @@ def _clip_files(out):
     return sorted(p.relative_to(out) for p in out.rglob("*.npz"))
 
 
+@pytest.mark.slow  # a preprocessing process killed and rerun on a four-scene world
 def test_killed_preprocess_resumes_without_partial_or_duplicate_clips(world, tmp_path):
     whole, broken = tmp_path / "whole", tmp_path / "broken"
     assert _preprocess(world, whole).returncode == 0
@@ -95,14 +106,14 @@ def _fail_writes(monkeypatch, code, after=0):
     [(errno.ENOSPC, "no space left on the device"), (errno.EACCES, "permission denied")],
 )
 def test_a_full_or_read_only_disk_stops_with_a_clear_message(
-    world, tmp_path, monkeypatch, capsys, code, words
+    small_world, tmp_path, monkeypatch, capsys, code, words
 ):
     from motionnet_pl.data.cli import main
 
     out = tmp_path / "cache"
     # The config file and 2 clips are written, then the disk refuses.
     _fail_writes(monkeypatch, code, after=3)
-    status = main(["preprocess", "--root", str(world), "--out", str(out), *ARGS])
+    status = main(["preprocess", "--root", str(small_world), "--out", str(out), *ARGS])
     err = capsys.readouterr().err
     assert status == 2
     assert words in err and str(out) in err and "a rerun resumes" in err

@@ -65,10 +65,11 @@ def read_only(monkeypatch, folder: Path) -> list[str]:
     return refused
 
 
-@pytest.fixture
-def finished(tmp_path):
-    """A synthetic world and its finished cache under ``tmp_path/data``."""
-    data = tmp_path / "data"
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A synthetic world and its finished cache (one per module: the test that damages a clip
+    comes last)."""
+    data = tmp_path_factory.mktemp("read_only") / "data"
     _datamodule(data).prepare_data()
     return data
 
