@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import importlib
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import pytest
 from hydra.utils import get_class
@@ -64,3 +67,22 @@ def test_every_moved_name_is_served_by_its_old_module_from_its_new_home():
             for name, new in names.items():
                 got, want = getattr(module, name), getattr(importlib.import_module(new), name)
                 assert got is want or got == want, f"{old}.{name} -> {new}"
+
+
+def test_a_gone_module_leaves_no_file_and_an_unknown_one_is_still_not_found():
+    import motionnet_pl
+
+    package = Path(motionnet_pl.__file__).parent
+    assert not (package / "fault.py").exists() and not (package / "models" / "stpn.py").exists()
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module("motionnet_pl.no_such_module")
+
+
+def test_a_fresh_interpreter_imports_an_old_path_with_the_warning():
+    code = (
+        "import warnings; warnings.simplefilter('error', DeprecationWarning)\n"
+        "try:\n    from motionnet_pl.models.stpn import STPN\n"
+        "except DeprecationWarning as w:\n    print(w)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "motionnet_pl.models.stpn.STPN moved to motionnet_pl.models.backbones.stpn" in out.stdout

@@ -1,5 +1,8 @@
-"""Moved in the redesign: this path serves its old names for one release, with a
-DeprecationWarning naming each one's new home (the table: ``utils/resources/moved.json``)."""
+"""Checkpoints: one loader for ours and the authors' (``checkpoints.loader``), the authors'
+format (``checkpoints.official``).
+
+The names of the old module ``motionnet_pl.checkpoints`` are served for one release, with a
+DeprecationWarning (``utils/moved.py``)."""
 
 from motionnet_pl.utils.moved import moved_names
 

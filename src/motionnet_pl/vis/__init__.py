@@ -1,5 +1,7 @@
-"""Moved in the redesign: this path serves its old names for one release, with a
-DeprecationWarning naming each one's new home (the table: ``utils/resources/moved.json``)."""
+"""Pictures: BEV drawing (``vis.bev``) and the ``motionnet-vis`` tool (``vis.cli``).
+
+The names of the old module ``motionnet_pl.vis`` are served for one release, with a
+DeprecationWarning (``utils/moved.py``)."""
 
 from motionnet_pl.utils.moved import moved_names
 
