@@ -157,7 +157,8 @@ def test_the_tested_checkpoint_follows_test_checkpoint(overrides, best, want):
 
 def test_an_unknown_test_checkpoint_is_refused_by_name():
     from motionnet_pl.config.compose import compose_config
-    from motionnet_pl.config.schema import ConfigError, validate_config
+    from motionnet_pl.config.schema import validate_config
+    from motionnet_pl.errors import ConfigError
 
     with pytest.raises(ConfigError, match="test_checkpoint.*one of last, best"):
         validate_config(compose_config("train", "test_checkpoint=first"))

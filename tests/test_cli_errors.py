@@ -4,7 +4,10 @@ refused by validation before any run is opened or file written."""
 
 from __future__ import annotations
 
+import importlib
+import re
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -12,9 +15,31 @@ from motionnet_pl import eval as eval_app
 from motionnet_pl import train
 from motionnet_pl.data import cli as data_cli
 from motionnet_pl.deploy import export, predict
-from motionnet_pl.errors import one_line
+from motionnet_pl.errors import friendly_errors, one_line
 from motionnet_pl.tracking import report
 from motionnet_pl.vis import cli as vis
+
+PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
+HYDRA_APPS = {"motionnet-train": "train", "motionnet-eval": "eval"}  # script -> config name
+
+
+def test_every_console_script_goes_through_the_one_wrapper_of_its_kind(monkeypatch):
+    """A Hydra app's main() is ``apps.run_hydra_app`` of its config; every other script's
+    entry point is wrapped by ``errors.friendly_errors`` (its wrapper's code object)."""
+    section = PYPROJECT.read_text().split("[project.scripts]\n", 1)[1].split("\n[", 1)[0]
+    scripts = dict(re.findall(r'^([\w-]+) = "([\w.:]+)"$', section, flags=re.M))
+    assert set(HYDRA_APPS) < set(scripts)
+    wrapper = friendly_errors(lambda: 0).__code__
+    ran: list[str] = []
+    for script, target in scripts.items():
+        module_name, name = target.split(":")
+        module = importlib.import_module(module_name)
+        if script not in HYDRA_APPS:
+            assert getattr(module, name).__code__ is wrapper, f"{script}: not friendly_errors"
+            continue
+        monkeypatch.setattr(module, "run_hydra_app", lambda task, config: ran.append(config))
+        getattr(module, name)()
+        assert ran.pop() == HYDRA_APPS[script], f"{script}: main() is not run_hydra_app"
 
 
 def run_main(monkeypatch, capsys, main, argv):

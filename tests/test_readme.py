@@ -68,9 +68,9 @@ def first_job(overrides: list[str], swept: dict) -> list[str]:
 def check_hydra_app(app: str, args: list[str]) -> None:
     from omegaconf import OmegaConf
 
+    from motionnet_pl.apps import _compose_as_hydra
     from motionnet_pl.builders import validate_job_config
     from motionnet_pl.config.compose import compose_config
-    from motionnet_pl.errors import _compose_as_hydra
     from motionnet_pl.tracking.sweep import check_sweep
 
     multirun = args[:1] in (["-m"], ["--multirun"])

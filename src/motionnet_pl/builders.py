@@ -14,6 +14,7 @@ from lightning.pytorch.callbacks import LearningRateMonitor
 from omegaconf import DictConfig, OmegaConf
 
 from motionnet_pl.config.resolvers import register_resolvers
+from motionnet_pl.errors import ConfigError
 from motionnet_pl.evaluation.static import evaluate_static
 
 log = logging.getLogger(__name__)
@@ -21,11 +22,11 @@ register_resolvers()  # configs composed outside the apps (notebooks) resolve to
 
 
 def build_module(cfg: DictConfig):
-    """The network and the LightningModule from the model, loss and optim groups."""
-    from motionnet_pl.config.schema import validate_config
-    from motionnet_pl.training.module import MotionNetModule
+    """The network and the LightningModule from the model, loss and optim groups.
 
-    validate_config(cfg)  # motionnet-eval's first build: refuse a bad config before any work
+    The apps validate the config once, first (``validate_job_config``); a config composed
+    by hand (a notebook, a benchmark) is built as it is."""
+    from motionnet_pl.training.module import MotionNetModule
 
     net = instantiate(cfg.model)
     losses = instantiate(cfg.loss.terms)
@@ -58,7 +59,7 @@ def validate_job_config(cfg: DictConfig, require_values: bool = True) -> None:
     """Everything checkable before anything is opened or written: mandatory values (unless
     ``require_values=False``: a sweep's config, whose jobs may set them), the top-level keys,
     the logger nodes and the groups' schemas (``schema.validate_config``)."""
-    from motionnet_pl.config.schema import ConfigError, validate_config
+    from motionnet_pl.config.schema import validate_config
     from motionnet_pl.config.tree import missing_values
     from motionnet_pl.tracking.loggers import check_logger_config
     from motionnet_pl.tracking.runs import config_tags
@@ -157,6 +158,26 @@ def report(cfg: DictConfig, logger, rows: dict[str, dict[str, float]], out_dir: 
     return table
 
 
+def test_and_report(
+    cfg: DictConfig, trainer: L.Trainer, module: Any, datamodule: Any, logger: Any | None
+) -> dict[str, Any]:
+    """Test ``module``; then, on rank 0, the Static Model row (``baseline_static``) beside
+    the module's (``method_name``) and the report table (``report``, into the job's folder
+    and ``logger``'s run). Returns ``test/<key>`` for every test result, and ``table`` (the
+    printed table) on rank 0."""
+    trainer.test(module, datamodule=datamodule)
+    ours = dict(module.test_results)
+    results: dict[str, Any] = {f"test/{k}": v for k, v in ours.items()}
+    if not trainer.is_global_zero:  # under DDP the table and its files are rank 0's
+        return results
+    rows = {}
+    if cfg.get("baseline_static", True):
+        rows["Static Model"] = evaluate_static(datamodule, cfg.metrics)
+    rows[cfg.get("method_name", "MotionNet")] = ours
+    results["table"] = report(cfg, logger, rows, Path(cfg.paths.output_dir))
+    return results
+
+
 def tested_checkpoint(cfg: DictConfig, best: str | None) -> str | None:
     """The checkpoint whose weights the test after training loads, or None for the weights the
     module holds (those of the last epoch after fit, or of ``ckpt_path`` without training).
@@ -226,16 +247,9 @@ def fit_and_test(
         if ckpt:
             state = torch.load(ckpt, map_location="cpu", weights_only=True)["state_dict"]
             module.load_state_dict(state)
-        trainer.test(module, datamodule=datamodule)
-        ours = dict(module.test_results)
-        results.update({f"test/{k}": v for k, v in ours.items()})
+        results.update(test_and_report(cfg, trainer, module, datamodule, logger))
         if not trainer.is_global_zero:
             return results
-        rows = {}
-        if cfg.get("baseline_static", True):
-            rows["Static Model"] = evaluate_static(datamodule, cfg.metrics)
-        rows[cfg.get("method_name", "MotionNet")] = ours
-        results["table"] = report(cfg, logger, rows, out_dir)
     if logger is not None and cfg.get("log_mlflow_model", True):
         shape = (datamodule.num_frames, datamodule.grid.Z, datamodule.grid.H, datamodule.grid.W)
         log_mlflow_model(logger, module.net, shape, out_dir)

@@ -1,51 +1,44 @@
-"""Turn the platform's own errors into one clear line instead of a traceback wall.
+"""User-facing errors and their one line: bad input is ``error: ...`` on stderr and exit 2,
+instead of a traceback wall. Errors that are not bad input (bugs) keep their traceback.
 
-Every console script goes through here: ``friendly_errors`` (the task or ``main`` function),
-``ArgumentParser`` (argparse tools: defaults in ``--help``, a bad argument as one line) and
-``run_hydra_app`` (the Hydra apps: Hydra's own composition errors as one line too). Each prints
-``error: ...`` on stderr and exits with status 2. Errors that are not bad input (bugs) keep
-their traceback.
+``UserError`` is the base of every error that means bad input (a config, a file, a checkpoint, a
+tracking store); each family defines its own subclasses (``data.cache.CacheError``,
+``checkpoints.loader.CheckpointError``, ...), and ``ConfigError``, which every family raises,
+lives here.
+
+Every console script goes through one wrapper: the argparse tools through ``friendly_errors`` on
+their ``main`` (with ``ArgumentParser``, whose bad argument is the same one line), the Hydra
+apps through ``motionnet_pl.apps.run_hydra_app``, which uses ``friendly_errors`` too.
+
+This module is a leaf: it imports nothing of ``motionnet_pl`` (Hydra and OmegaConf only inside
+the functions that need them), so every family can import it.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
-import os
 import sys
 from collections.abc import Callable
-from typing import Any, NoReturn
+from typing import Any, NoReturn, TypeVar, overload
 
 EXIT_BAD_INPUT = 2
 
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+class UserError(Exception):
+    """Bad input or config: reported as one line ``error: ...`` and exit 2, no traceback."""
+
+
+class ConfigError(UserError, ValueError):
+    """A composed config that breaks a schema or a rule; the message names the key path."""
+
 
 def user_error_types() -> tuple[type[BaseException], ...]:
-    """Errors that mean bad input or config, reported without a traceback."""
-    from motionnet_pl.checkpoints.loader import CheckpointError
-    from motionnet_pl.config.schema import ConfigError
-    from motionnet_pl.tracking.store import TrackingError
-
-    types: list[type[BaseException]] = [
-        CheckpointError,
-        ConfigError,
-        TrackingError,
-        FileNotFoundError,
-        NotADirectoryError,
-        PermissionError,
-    ]
-    try:
-        from motionnet_pl.data.cache import CacheError
-
-        types.append(CacheError)
-    except ImportError:
-        pass
-    try:
-        from motionnet_pl.data.nuscenes import NuScenesFormatError
-
-        types.append(NuScenesFormatError)
-    except ImportError:
-        pass
-    return tuple(types)
+    """Errors that mean bad input or config, reported without a traceback: every
+    ``UserError``, and the operating system's refusal of a path the user gave."""
+    return (UserError, FileNotFoundError, NotADirectoryError, PermissionError)
 
 
 def hydra_error_types() -> tuple[type[BaseException], ...]:
@@ -53,11 +46,7 @@ def hydra_error_types() -> tuple[type[BaseException], ...]:
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    try:  # the Optuna sweeper plugin's bad search space, where the plugin is installed
-        from hydra_plugins.motionnet_optuna.sweeper import SearchSpaceError
-    except ImportError:
-        return (HydraException, OmegaConfBaseException)
-    return (HydraException, OmegaConfBaseException, SearchSpaceError)
+    return (HydraException, OmegaConfBaseException)
 
 
 def one_line(err: BaseException) -> str:
@@ -69,6 +58,7 @@ def one_line(err: BaseException) -> str:
 
 
 def fail(message: str) -> NoReturn:
+    """Print ``error: message`` on stderr and exit with ``EXIT_BAD_INPUT``."""
     print(f"error: {message}", file=sys.stderr)
     sys.exit(EXIT_BAD_INPUT)
 
@@ -84,30 +74,46 @@ def in_multirun() -> bool:
         return False
 
 
-def friendly_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """Decorator for console entry points: known errors print ``error: ...`` and exit 2.
+@overload
+def friendly_errors(fn: F, /) -> F: ...
 
-    In a multirun job the error is printed and raised on instead: Hydra then records that job
-    as failed and goes on with the others (a ``SystemExit`` inside a joblib worker would abort
-    the whole batch, killing the jobs still running), and reports the failure at the end.
+
+@overload
+def friendly_errors(*, also: tuple[type[BaseException], ...] = ()) -> Callable[[F], F]: ...
+
+
+def friendly_errors(
+    fn: Callable[..., Any] | None = None, /, *, also: tuple[type[BaseException], ...] = ()
+) -> Any:
+    """Decorator of a console entry point: a user error prints ``error: ...`` and exits 2.
+
+    ``@friendly_errors`` catches ``user_error_types()``; ``@friendly_errors(also=(ValueError,))``
+    also counts the given types as bad input (a tool whose library code raises them for bad
+    arguments). In a multirun job the error is printed and raised on instead: Hydra then
+    records that job as failed and goes on with the others (a ``SystemExit`` inside a joblib
+    worker would abort the whole batch, killing the jobs still running), and reports the
+    failure at the end.
     """
 
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return fn(*args, **kwargs)
-        except user_error_types() as err:
-            if in_multirun():
-                print(f"error: {err}", file=sys.stderr)
-                raise
-            fail(str(err))
+    def decorate(func: Callable[..., Any]) -> Callable[..., Any]:
+        @functools.wraps(func)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            try:
+                return func(*args, **kwargs)
+            except (*user_error_types(), *also) as err:
+                if in_multirun():
+                    print(f"error: {err}", file=sys.stderr)
+                    raise
+                fail(str(err))
 
-    return wrapper
+        return wrapper
+
+    return decorate if fn is None else decorate(fn)
 
 
 class ArgumentParser(argparse.ArgumentParser):
     """argparse for our tools: ``--help`` shows every default; a bad or missing argument is one
-    line ``error: ...`` (naming the tool's ``--help``) and exit 2."""
+    line ``error: ...`` (naming the tool's ``--help``) and exit 2, as ``friendly_errors``."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
@@ -121,76 +127,3 @@ class ArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         fail(f"{self.prog}: {message} (see {self.prog} --help)")
-
-
-def _compose_as_hydra(config_name: str, overrides: list[str]) -> Any:
-    """The config Hydra is about to run, composed as the master config of a multirun (sweep
-    overrides left for the sweeper; a run's config otherwise), set as the HydraConfig."""
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from hydra.core.hydra_config import HydraConfig
-    from hydra.types import RunMode
-
-    from motionnet_pl.config.compose import CONF_DIR
-
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = GlobalHydra.instance().hydra.compose_config(
-            config_name, overrides, run_mode=RunMode.MULTIRUN, with_log_configuration=False
-        )
-    HydraConfig.instance().set_config(cfg)
-    return cfg
-
-
-def check_before_start(config_name: str, argv: list[str]) -> None:
-    """What Hydra gives no hook for: refuse a bad config before anything is opened or written
-    (Hydra writes the job's folder, ``.hydra/`` and log before the task function starts).
-
-    A run, and ``--cfg``/``-c`` (which prints the config without running the job), are
-    validated as the job would be (``train.validate_job_config``). A multirun (``-m``, or a
-    config setting ``hydra.mode=MULTIRUN``) is checked before its MLflow parent run is opened
-    (``callbacks.check_sweep``: launcher and sweeper import, the config's non-swept values);
-    Hydra's callbacks cannot stop a sweep themselves (it turns their errors into warnings).
-    """
-    from hydra._internal.utils import get_args_parser
-    from hydra.types import RunMode
-
-    args, _ = get_args_parser().parse_known_args(argv)
-    if args.help or args.hydra_help or args.info or args.shell_completion:
-        return
-    if args.config_path or args.config_dir:
-        return  # another config tree: Hydra composes it itself
-    from hydra.core.hydra_config import HydraConfig
-
-    from motionnet_pl.builders import validate_job_config
-
-    cfg = _compose_as_hydra(args.config_name or config_name, list(args.overrides))
-    try:
-        if args.multirun or cfg.hydra.mode == RunMode.MULTIRUN:
-            from motionnet_pl.tracking.sweep import check_sweep
-
-            check_sweep(cfg)
-        else:
-            validate_job_config(cfg)  # before Hydra creates the job's folder and log
-    finally:
-        HydraConfig.instance().cfg = None  # Hydra sets the job's own
-
-
-def run_hydra_app(hydra_main: Callable[[], Any], config_name: str) -> Any:
-    """Run a ``@hydra.main`` function; Hydra's errors about the command line or the config
-    (an unknown key, a bad override, an unknown config group option) become one line, exit 2.
-    ``HYDRA_FULL_ERROR=1`` keeps Hydra's own reporting (full tracebacks)."""
-    if os.environ.get("HYDRA_FULL_ERROR") == "1":
-        return hydra_main()
-    os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises instead of printing and exiting 1
-    try:
-        check_before_start(config_name, sys.argv[1:])
-        return hydra_main()
-    except Exception as err:
-        from motionnet_pl.tracking.sweep import fail_open_sweeps
-
-        fail_open_sweeps(err)  # a multirun stopped by a launcher or sweeper error
-        if isinstance(err, (*hydra_error_types(), *user_error_types())):
-            fail(one_line(err))
-        raise
-    finally:
-        os.environ.pop("HYDRA_FULL_ERROR", None)

@@ -5,24 +5,18 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import hydra
 import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
+from motionnet_pl.apps import run_hydra_app
 from motionnet_pl.builders import (
     build_loggers,
     build_module,
     print_config,
-    report,
+    test_and_report,
     validate_job_config,
 )
-from motionnet_pl.config.compose import CONF_DIR
-from motionnet_pl.config.resolvers import register_resolvers
-from motionnet_pl.errors import friendly_errors, run_hydra_app
-from motionnet_pl.evaluation.static import evaluate_static
-
-register_resolvers()
 
 
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
@@ -55,27 +49,20 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
     if logger is not None:
         log_config(logger, cfg, out_dir)
         logger.experiment.set_tag(logger.run_id, "checkpoint_format", fmt)
-    trainer.test(module, datamodule=datamodule)
+    results = test_and_report(cfg, trainer, module, datamodule, logger)
     if logger is not None:
         log_run_metadata(logger, datamodule, out_dir)
-    ours = dict(module.test_results)
-    rows = {}
-    if cfg.get("baseline_static", True):
-        rows["Static Model"] = evaluate_static(datamodule, cfg.metrics)
-    rows[cfg.get("method_name", "MotionNet")] = ours
-    table = report(cfg, logger, rows, out_dir)
-    return {"table": table, **{f"test/{k}": v for k, v in ours.items()}}
+    return results
 
 
-@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval")
-@friendly_errors
-def hydra_main(cfg: DictConfig) -> None:
+def task(cfg: DictConfig) -> None:
+    """One job of ``motionnet-eval``: ``evaluate``."""
     evaluate(cfg)
 
 
 def main() -> None:
     """``motionnet-eval``: errors about the command line or the config are one line, exit 2."""
-    run_hydra_app(hydra_main, "eval")
+    run_hydra_app(task, "eval")
 
 
 if __name__ == "__main__":

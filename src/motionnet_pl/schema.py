@@ -7,7 +7,7 @@ __getattr__ = moved_names(
     __name__,
     {
         "BackboneSchema": "motionnet_pl.config.schema",
-        "ConfigError": "motionnet_pl.config.schema",
+        "ConfigError": "motionnet_pl.errors",
         "DataSchema": "motionnet_pl.config.schema",
         "GROUP_SCHEMAS": "motionnet_pl.config.schema",
         "GridSchema": "motionnet_pl.config.schema",

@@ -4,16 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
-import hydra
 from omegaconf import DictConfig
 
+from motionnet_pl.apps import run_hydra_app
 from motionnet_pl.builders import build_loggers, fit_and_test, print_config, validate_job_config
-from motionnet_pl.config.compose import CONF_DIR
-from motionnet_pl.config.resolvers import register_resolvers
-from motionnet_pl.errors import friendly_errors, run_hydra_app
+from motionnet_pl.errors import ConfigError
 from motionnet_pl.utils.moved import moved_names
-
-register_resolvers()
 
 
 def train(cfg: DictConfig) -> dict[str, Any]:
@@ -55,8 +51,6 @@ def _train(cfg: DictConfig) -> dict[str, Any]:
 def optimized_value(results: dict[str, Any], metric: str | None) -> float | None:
     """The value a sweeper optimizes: ``results[metric]``; a key that is not there is an error
     naming the keys there are."""
-    from motionnet_pl.config.schema import ConfigError
-
     if not metric:
         return None
     if metric not in results:
@@ -68,15 +62,14 @@ def optimized_value(results: dict[str, Any], metric: str | None) -> float | None
     return float(results[metric])
 
 
-@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
-@friendly_errors
-def hydra_main(cfg: DictConfig) -> float | None:
+def task(cfg: DictConfig) -> float | None:
+    """One job of ``motionnet-train``: ``train``, returning the value a sweeper optimizes."""
     return optimized_value(train(cfg), cfg.get("optimized_metric"))
 
 
 def main() -> None:
     """``motionnet-train``: errors about the command line or the config are one line, exit 2."""
-    run_hydra_app(hydra_main, "train")
+    run_hydra_app(task, "train")
 
 
 # Names that lived here before the redesign (one release, with a DeprecationWarning).

@@ -96,7 +96,7 @@ def test_eval_rebuilds_model_grid_and_world_from_the_checkpoint(tmp_path):
         checkpoint_config,
     )
     from motionnet_pl.config.compose import compose_config
-    from motionnet_pl.config.schema import ConfigError
+    from motionnet_pl.errors import ConfigError
 
     trained = compose_config("train", "experiment=smoke", "model=lstm", "postprocess.min_norm=0.3")
     path = tmp_path / "run.ckpt"

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from motionnet_pl.config.schema import ConfigError, validate_config
+from motionnet_pl.config.schema import validate_config
+from motionnet_pl.errors import ConfigError
 from tests.helpers import compose_train
 
 

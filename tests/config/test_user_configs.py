@@ -8,8 +8,8 @@ from omegaconf import OmegaConf
 
 from motionnet_pl.builders import build_loggers, validate_job_config
 from motionnet_pl.config.compose import compose_config
-from motionnet_pl.config.schema import ConfigError
 from motionnet_pl.config.tree import config_tree, missing_values
+from motionnet_pl.errors import ConfigError
 from motionnet_pl.tracking.loggers import logger_nodes, mlflow_logger_node
 from motionnet_pl.tracking.runs import config_tags
 from motionnet_pl.tracking.store import resolve_tracking_uri

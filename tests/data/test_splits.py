@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from motionnet_pl.config.schema import ConfigError
 from motionnet_pl.data import preprocess as pp
 from motionnet_pl.data import splits
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.nuscenes import NuScenesReader
+from motionnet_pl.errors import ConfigError
 from tests.fixtures.mini_nuscenes import write_mini_nuscenes
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data" / "release_split.json"

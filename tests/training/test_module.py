@@ -118,7 +118,8 @@ def test_channels_last_module_trains_like_the_plain_one():
 
 def test_speed_config_group_reaches_the_module():
     from motionnet_pl.builders import build_module
-    from motionnet_pl.config.schema import ConfigError, validate_config
+    from motionnet_pl.config.schema import validate_config
+    from motionnet_pl.errors import ConfigError
     from tests.helpers import compose_train
 
     cfg = compose_train("speed=fast", "trainer=cpu")

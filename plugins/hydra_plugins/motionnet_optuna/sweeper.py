@@ -25,12 +25,20 @@ from hydra.core.override_parser.types import ChoiceSweep, IntervalSweep, Overrid
 from hydra.plugins.sweeper import Sweeper
 from omegaconf import DictConfig, OmegaConf
 
+try:  # motionnet-pl's apps report a UserError as one line, exit 2
+    from motionnet_pl.errors import UserError
+except ImportError:  # the plugin installed without motionnet-pl: no such reporting
+
+    class UserError(Exception):  # type: ignore[no-redef]
+        """Stand-in base of ``SearchSpaceError`` where motionnet-pl is not installed."""
+
+
 log = logging.getLogger(__name__)
 
 RESULTS_FILE = "optimization_results.yaml"
 
 
-class SearchSpaceError(ValueError):
+class SearchSpaceError(UserError, ValueError):
     """The search space or the sweeper's settings cannot be used."""
 
 

@@ -15,6 +15,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from motionnet_pl.errors import UserError
+
 CONFIG_KEY = "motionnet_config"
 # The data settings a network depends on (the rest of ``data`` says where data lives).
 DATA_KEYS = (
@@ -33,7 +35,7 @@ DATA_KEYS = (
 WORLD_KEYS = ("synthetic", "split")
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError, ValueError):
     """A checkpoint that is missing, foreign, or of another architecture."""
 
 
@@ -215,7 +217,7 @@ def apply_checkpoint_config(cfg: Any, path: str | Path, overrides: list[str]) ->
     """
     from omegaconf import OmegaConf
 
-    from motionnet_pl.config.schema import ConfigError
+    from motionnet_pl.errors import ConfigError
 
     obj = read_checkpoint(path)
     carried = obj.get(CONFIG_KEY) if isinstance(obj, dict) else None

@@ -28,6 +28,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from motionnet_pl.errors import UserError
 from motionnet_pl.models.backbones.stpn import STPN
 from motionnet_pl.models.heads import MotionNetHeads
 from motionnet_pl.models.motionnet import MotionNet
@@ -43,7 +44,7 @@ _OPTIONAL_LEAVES = ("num_batches_tracked",)
 _SHOW = 5
 
 
-class OfficialCheckpointError(ValueError):
+class OfficialCheckpointError(UserError, ValueError):
     """A checkpoint file that is not a loadable checkpoint of the authors' MotionNet."""
 
 

@@ -29,9 +29,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-
-class ConfigError(ValueError):
-    """A composed config that breaks a schema; the message names the key path."""
+from motionnet_pl.errors import ConfigError
 
 
 # ---------------------------------------------------------------------------------- schemas

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from motionnet_pl.data.classes import NUM_CLASSES
+from motionnet_pl.errors import UserError
 
 TEMP_PREFIX = ".tmp-"
 MANIFEST_NAME = "manifest.json"
@@ -66,7 +67,7 @@ OPTIONAL_SCHEMA: dict[str, tuple[np.dtype, tuple]] = {
 POINT_KEYS = ("points_xyz", "points_intensity", "points_count")
 
 
-class CacheError(ValueError):
+class CacheError(UserError, ValueError):
     """A cache file or directory that is missing, corrupt or does not match its config."""
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from motionnet_pl.errors import UserError
+
 CLASS_NAMES: tuple[str, ...] = ("background", "vehicle", "pedestrian", "bicycle", "others")
 NUM_CLASSES = len(CLASS_NAMES)
 BACKGROUND, VEHICLE, PEDESTRIAN, BICYCLE, OTHERS = range(NUM_CLASSES)
@@ -43,7 +45,7 @@ NUSCENES_CATEGORIES: tuple[str, ...] = (
 )
 
 
-class UnknownCategoryError(ValueError):
+class UnknownCategoryError(UserError, ValueError):
     """A category name that is not an official nuScenes category."""
 
 

@@ -7,7 +7,7 @@ import json
 import sys
 
 from motionnet_pl.data.grid import Grid
-from motionnet_pl.errors import ArgumentParser
+from motionnet_pl.errors import ArgumentParser, friendly_errors
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -174,16 +174,12 @@ def _stats(args) -> None:
         cache.write_json(args.json, {"stats": stats, "reference": reference})
 
 
+# A dataset or cache the tools cannot use surfaces as these from the readers: bad input.
+@friendly_errors(also=(ValueError, OSError, KeyError))
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit status (2 with a one-line message on bad input)."""
+    """Entry point: returns 0, or exits 2 with a one-line message on bad input."""
     args = _parser().parse_args(argv)
-    try:
-        {"synth": _synth, "preprocess": _preprocess, "info": _info, "stats": _stats}[args.command](
-            args
-        )
-    except (ValueError, OSError, KeyError) as e:
-        print(f"motionnet-data {args.command}: error: {e}", file=sys.stderr)
-        return 2
+    {"synth": _synth, "preprocess": _preprocess, "info": _info, "stats": _stats}[args.command](args)
     return 0
 
 

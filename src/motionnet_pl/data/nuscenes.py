@@ -28,6 +28,7 @@ import numpy as np
 
 from motionnet_pl.data.classes import UnknownCategoryError, category_to_class
 from motionnet_pl.data.geometry import slerp, transform_matrix, transform_points
+from motionnet_pl.errors import UserError
 
 TABLES: tuple[str, ...] = (
     "attribute",
@@ -71,7 +72,7 @@ _REFERENCES: tuple[tuple[str, str, str, bool], ...] = (
 )
 
 
-class NuScenesFormatError(ValueError):
+class NuScenesFormatError(UserError, ValueError):
     """A dataset that does not follow the nuScenes format; the message names file/table/token."""
 
 

@@ -18,7 +18,7 @@ import multiprocessing as mp
 from dataclasses import dataclass
 from pathlib import Path
 
-from motionnet_pl.config.schema import ConfigError, memory_refusal
+from motionnet_pl.config.schema import memory_refusal
 from motionnet_pl.data import cache
 from motionnet_pl.data.cache import CacheError
 from motionnet_pl.data.cache_index import (
@@ -44,6 +44,7 @@ from motionnet_pl.data.nuscenes import (
     PointCloudError,
 )
 from motionnet_pl.data.splits import resolve_splits
+from motionnet_pl.errors import ConfigError
 from motionnet_pl.utils.locks import file_lock
 from motionnet_pl.utils.moved import moved_names
 

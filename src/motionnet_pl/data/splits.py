@@ -7,12 +7,12 @@ import json
 from importlib import resources
 from pathlib import Path
 
-from motionnet_pl.config.schema import ConfigError
 from motionnet_pl.data import cache
 from motionnet_pl.data.cache import CacheError
 from motionnet_pl.data.nuscenes import (
     NuScenesReader,
 )
+from motionnet_pl.errors import ConfigError
 
 SPLIT_NAMES = ("train", "val", "test")
 

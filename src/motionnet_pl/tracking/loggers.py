@@ -21,7 +21,7 @@ def logger_nodes(logger_cfg: Any) -> dict[str, Any]:
     are themselves loggers are more loggers (``logger=many_loggers``). Any other entry of a
     node without ``_target_`` is refused, so a mistyped logger cannot turn logging off.
     """
-    from motionnet_pl.config.schema import ConfigError
+    from motionnet_pl.errors import ConfigError
 
     if not logger_cfg:
         return {}
@@ -52,7 +52,7 @@ def logger_class(path: str, node: Any) -> type:
     """The class a logger node builds, imported; a missing package is named."""
     from hydra.utils import get_class
 
-    from motionnet_pl.config.schema import ConfigError
+    from motionnet_pl.errors import ConfigError
 
     target = str(node.get("_target_", ""))
     try:
@@ -87,7 +87,7 @@ def check_logger_config(logger_cfg: Any) -> None:
 def _require_tensorboard(path: str) -> None:
     import importlib.util
 
-    from motionnet_pl.config.schema import ConfigError
+    from motionnet_pl.errors import ConfigError
 
     if not any(importlib.util.find_spec(m) for m in ("tensorboard", "tensorboardX")):
         raise ConfigError(

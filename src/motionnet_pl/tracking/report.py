@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from motionnet_pl.errors import ArgumentParser, friendly_errors
 from motionnet_pl.evaluation.metrics import horizon_keys
 from motionnet_pl.evaluation.table import format_horizon_table, format_table
 
@@ -326,10 +327,10 @@ def report_sweep(client: Any, parent_id: str, out_dir: str | Path, log: bool = T
     return {"rows": rows, "records": records, "paths": paths, "table": paths["md"].read_text()}
 
 
+# report_sweep and latest_parent refuse a run or experiment that is not there with ValueError.
+@friendly_errors(also=(ValueError,))
 def main(argv: list[str] | None = None) -> int:
     """`motionnet-report`: the paper-style table of an MLflow sweep."""
-    from motionnet_pl.errors import ArgumentParser  # one-line errors, defaults in --help
-
     p = ArgumentParser(prog="motionnet-report", description=main.__doc__)
     p.add_argument("--tracking-uri", required=True, help="e.g. sqlite:///runs/mlflow.db")
     p.add_argument("--experiment", help="MLflow experiment; its newest sweep unless --parent")
@@ -354,9 +355,8 @@ def main(argv: list[str] | None = None) -> int:
         client = MlflowClient(tracking_uri=args.tracking_uri)
         parent = args.parent or latest_parent(client, args.experiment)
         result = report_sweep(client, parent, args.out, log=not args.no_log)
-    except (ValueError, TrackingError, MlflowException) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    except MlflowException as err:  # the store answered with an error: not a bug of ours
+        raise TrackingError(f"--tracking-uri {args.tracking_uri}: {err}") from err
     print(result["table"])
     for path in result["paths"].values():
         print(path)

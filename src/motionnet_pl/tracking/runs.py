@@ -60,7 +60,7 @@ class ResumedRunLogger:
 def config_tags(tags: Any) -> dict[str, str]:
     """The top-level ``tags`` list as MLflow tags: ``name`` -> ``name=true``,
     ``name:value`` -> ``name=value``."""
-    from motionnet_pl.config.schema import ConfigError
+    from motionnet_pl.errors import ConfigError
 
     if tags is None:
         return {}

@@ -10,6 +10,8 @@ import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
+from motionnet_pl.errors import ConfigError, UserError
+
 SQLITE_TIMEOUT_S = 60
 
 
@@ -48,7 +50,7 @@ def prepare_tracking_store(
     return uri
 
 
-class TrackingError(RuntimeError):
+class TrackingError(UserError, RuntimeError):
     """The MLflow tracking store cannot be used."""
 
 
@@ -72,8 +74,6 @@ def tracking_env_kept() -> Iterator[None]:
 
 def resolve_tracking_uri(uri: str | None) -> str:
     """``logger.tracking_uri``, or ``MLFLOW_TRACKING_URI`` when the config gives none."""
-    from motionnet_pl.config.schema import ConfigError
-
     if uri:
         return str(uri)
     if os.environ.get(TRACKING_URI_ENV):

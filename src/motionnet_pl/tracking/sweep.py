@@ -48,7 +48,7 @@ def check_sweep(config: DictConfig) -> None:
     from hydra._internal.utils import _locate  # get_class, without its error log
 
     from motionnet_pl.builders import validate_job_config
-    from motionnet_pl.config.schema import ConfigError
+    from motionnet_pl.errors import ConfigError
 
     choices = dict(config.hydra.runtime.choices)
     for group in ("launcher", "sweeper"):

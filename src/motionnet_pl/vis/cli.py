@@ -121,19 +121,14 @@ def build_parser() -> ArgumentParser:
     return p
 
 
-@friendly_errors
+# animate_scene refuses a bad --out, --split or --scene (or a missing ffmpeg) with these.
+@friendly_errors(also=(ValueError, RuntimeError))
 def main(argv: list[str] | None = None) -> int:
     """`motionnet-vis`: animate one cached scene (ground truth, and a model's predictions)."""
     args = build_parser().parse_args(argv)
-    from motionnet_pl.errors import user_error_types
-
-    try:
-        path = animate_scene(
-            args.cache, args.out, args.split, args.scene, args.ckpt, args.fps, args.limit
-        )
-    except (*user_error_types(), ValueError, RuntimeError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    path = animate_scene(
+        args.cache, args.out, args.split, args.scene, args.ckpt, args.fps, args.limit
+    )
     print(path)
     return 0
 

@@ -1,0 +1,99 @@
+"""Running a Hydra app (``motionnet-train``, ``motionnet-eval``): the config is checked before
+Hydra opens or writes anything, and bad input is one line ``error: ...``, exit 2.
+
+An app is a task function ``task(cfg)`` and ``main()`` calling ``run_hydra_app(task, name)``;
+this is the only wrapper a Hydra app needs (it applies ``hydra.main`` and
+``errors.friendly_errors`` itself).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from omegaconf import DictConfig
+
+from motionnet_pl.builders import validate_job_config
+from motionnet_pl.config.compose import CONF_DIR
+from motionnet_pl.config.resolvers import register_resolvers
+from motionnet_pl.errors import fail, friendly_errors, hydra_error_types, one_line, user_error_types
+from motionnet_pl.tracking.sweep import check_sweep, fail_open_sweeps
+
+
+def _compose_as_hydra(config_name: str, overrides: list[str]) -> Any:
+    """The config Hydra is about to run, composed as the master config of a multirun (sweep
+    overrides left for the sweeper; a run's config otherwise), set as the HydraConfig."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = GlobalHydra.instance().hydra.compose_config(
+            config_name, overrides, run_mode=RunMode.MULTIRUN, with_log_configuration=False
+        )
+    HydraConfig.instance().set_config(cfg)
+    return cfg
+
+
+def check_before_start(config_name: str, argv: list[str]) -> None:
+    """What Hydra gives no hook for: refuse a bad config before anything is opened or written
+    (Hydra writes the job's folder, ``.hydra/`` and log before the task function starts).
+
+    A run, and ``--cfg``/``-c`` (which prints the config without running the job), are
+    validated as the job would be (``builders.validate_job_config``). A multirun (``-m``, or a
+    config setting ``hydra.mode=MULTIRUN``) is checked before its MLflow parent run is opened
+    (``tracking.sweep.check_sweep``: launcher and sweeper import, the config's non-swept
+    values); Hydra's callbacks cannot stop a sweep themselves (it turns their errors into
+    warnings).
+    """
+    from hydra._internal.utils import get_args_parser
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    args, _ = get_args_parser().parse_known_args(argv)
+    if args.help or args.hydra_help or args.info or args.shell_completion:
+        return
+    if args.config_path or args.config_dir:
+        return  # another config tree: Hydra composes it itself
+    cfg = _compose_as_hydra(args.config_name or config_name, list(args.overrides))
+    try:
+        if args.multirun or cfg.hydra.mode == RunMode.MULTIRUN:
+            check_sweep(cfg)
+        else:
+            validate_job_config(cfg)  # before Hydra creates the job's folder and log
+    finally:
+        HydraConfig.instance().cfg = None  # Hydra sets the job's own
+
+
+def run_hydra_app(task: Callable[[DictConfig], Any], config_name: str) -> Any:
+    """Run ``task`` as the Hydra app of config ``config_name`` on the command line
+    (``sys.argv``); returns what Hydra returns.
+
+    The task runs under ``friendly_errors`` (a user error in a run: one line, exit 2; in a
+    multirun job: printed and raised on, so the sweep goes on). Hydra's errors about the
+    command line or the config (an unknown key, a bad override, an unknown config group
+    option) are one line too, exit 2. ``HYDRA_FULL_ERROR=1`` keeps Hydra's own reporting (full
+    tracebacks) and skips the check before the start.
+    """
+    import hydra
+
+    register_resolvers()  # the configs' ${grid_cells:...} and the like, for the check too
+    hydra_main = hydra.main(version_base="1.3", config_path=CONF_DIR, config_name=config_name)(
+        friendly_errors(task)
+    )
+    if os.environ.get("HYDRA_FULL_ERROR") == "1":
+        return hydra_main()
+    os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises instead of printing and exiting 1
+    try:
+        check_before_start(config_name, sys.argv[1:])
+        return hydra_main()
+    except Exception as err:
+        fail_open_sweeps(err)  # a multirun stopped by a launcher or sweeper error
+        if isinstance(err, (*hydra_error_types(), *user_error_types())):
+            fail(one_line(err))
+        raise
+    finally:
+        os.environ.pop("HYDRA_FULL_ERROR", None)
