@@ -207,3 +207,48 @@ def test_eval_of_a_checkpoint_alone_rebuilds_its_run(home):
     bad = run_app("motionnet-eval", home, f"ckpt_path={best}", "data.grid.x_range=[-16,16]")
     assert bad.returncode == 2 and "trained with data.grid=" in bad.stderr
     assert bad.stderr.strip().count("\n") == 0, bad.stderr
+
+
+def test_a_jobs_user_error_exits_2_in_a_run_and_is_raised_on_in_a_multirun(capsys):
+    """In a multirun the job's error is printed there and raised on (Hydra records the job as
+    failed, the others go on); in a run it is the one line and exit 2."""
+    from motionnet_pl.apps import job_errors
+    from motionnet_pl.errors import ConfigError, in_multirun
+    from tests.helpers import compose_train
+
+    def task(cfg):
+        raise ConfigError(f"config x={cfg.get('x')}: expected y")
+
+    job = job_errors(task)
+    assert (job.__name__, job.__module__) == ("task", __name__)  # Hydra names jobs by these
+    compose_train()
+    assert not in_multirun()
+    with pytest.raises(SystemExit) as exc:
+        job({"x": 1})
+    assert exc.value.code == 2
+    compose_train("hydra.mode=MULTIRUN")
+    assert in_multirun()
+    with pytest.raises(ConfigError, match="expected y"):
+        job({"x": 1})
+    assert capsys.readouterr().err == "error: config x=1: expected y\n" * 2
+    HydraConfig.instance().cfg = None  # leave no Hydra context to other tests
+    assert not in_multirun()
+
+
+def test_a_user_error_inside_the_job_is_one_line_and_exit_2(monkeypatch, capsys, tmp_path):
+    """The config passes the check before the start; the job itself then finds no checkpoint."""
+    import sys
+
+    from motionnet_pl import eval as eval_app
+
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.setenv("MOTIONNET_HOME", str(tmp_path))
+    argv = ["motionnet-eval", "debug=smoke", f"ckpt_path={tmp_path}/nope.ckpt"]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit) as exc:
+        eval_app.main()
+    err = capsys.readouterr().err
+    assert exc.value.code == 2
+    assert err.startswith("error: ") and "nope.ckpt" in err and "not found" in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    HydraConfig.instance().cfg = None

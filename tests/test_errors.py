@@ -1,11 +1,9 @@
-"""errors: every user-facing error is a ``UserError``; ``friendly_errors`` makes it one line and
-exit 2 in a run, and in a multirun job raises it on so that Hydra records the job as failed and
-the other jobs go on."""
+"""errors: every user-facing error is a ``UserError``; ``friendly_errors`` makes it one line
+``error: ...`` and status 2 for an argparse tool's ``main``; a bug keeps its traceback."""
 
 from __future__ import annotations
 
 import pytest
-from hydra.core.hydra_config import HydraConfig
 from hydra_plugins.motionnet_optuna.sweeper import SearchSpaceError
 
 from motionnet_pl.checkpoints.loader import CheckpointError
@@ -18,31 +16,19 @@ from motionnet_pl.errors import (
     ConfigError,
     UserError,
     friendly_errors,
-    in_multirun,
     user_error_types,
 )
 from motionnet_pl.tracking.store import TrackingError
-from tests.helpers import compose_train
 
 
 @friendly_errors
-def _job() -> None:
-    raise ConfigError("config x=1: expected y")
+def _main(argv: list[str]) -> int:
+    raise ConfigError(f"config {argv[0]}: expected y")
 
 
-def test_exit_2_in_a_run_and_raise_in_a_multirun_job(capsys):
-    compose_train()
-    assert not in_multirun()
-    with pytest.raises(SystemExit) as err:
-        _job()
-    assert err.value.code == 2
-    compose_train("hydra.mode=MULTIRUN")
-    assert in_multirun()
-    with pytest.raises(ConfigError, match="expected y"):
-        _job()
-    assert capsys.readouterr().err.count("error: config x=1: expected y") == 2
-    HydraConfig.instance().cfg = None  # leave no Hydra context to other tests
-    assert not in_multirun()
+def test_a_user_error_is_one_line_and_status_2(capsys):
+    assert _main(["x=1"]) == 2
+    assert capsys.readouterr().err == "error: config x=1: expected y\n"
 
 
 @pytest.mark.parametrize(
@@ -75,9 +61,7 @@ def test_also_counts_more_types_as_bad_input_and_leaves_the_rest_a_traceback(cap
         raise err
 
     tool = friendly_errors(also=(KeyError,))(raise_it)
-    with pytest.raises(SystemExit) as exc:
-        tool(KeyError("clip_7"))
-    assert exc.value.code == 2
+    assert tool(KeyError("clip_7")) == 2
     assert capsys.readouterr().err == "error: 'clip_7'\n"
     with pytest.raises(ZeroDivisionError):  # a bug: its traceback stays
         tool(ZeroDivisionError("division by zero"))
@@ -92,5 +76,5 @@ def test_the_wrapper_keeps_the_entry_points_name_and_return_value():
         """The tool."""
         return len(argv or [])
 
-    assert main(["a", "b"]) == 2
+    assert main(["a", "b", "c"]) == 3
     assert (main.__name__, main.__doc__) == ("main", "The tool.")

@@ -87,22 +87,17 @@ def check_hydra_app(app: str, args: list[str]) -> None:
 def check_argparse_tool(tool: str, args: list[str]) -> None:
     from motionnet_pl.data import cli
     from motionnet_pl.deploy import export, predict
+    from motionnet_pl.tracking import report
     from motionnet_pl.vis import cli as vis
 
     parsers = {
         "motionnet-data": cli._parser,
         "motionnet-export": export.build_parser,
         "motionnet-predict": predict.build_parser,
+        "motionnet-report": report.build_parser,
         "motionnet-vis": vis.build_parser,
     }
-    if tool in parsers:
-        parsers[tool]().parse_args(args)
-        return
-    assert tool == "motionnet-report", tool
-    from motionnet_pl.tracking import report
-
-    # Its parser lives in main(): parsing passes, then the store is missing here (exit 2).
-    assert report.main(args) == 2
+    parsers[tool]().parse_args(args)
 
 
 def check_other(args: list[str]) -> None:

@@ -2,12 +2,12 @@
 Hydra opens or writes anything, and bad input is one line ``error: ...``, exit 2.
 
 An app is a task function ``task(cfg)`` and ``main()`` calling ``run_hydra_app(task, name)``;
-this is the only wrapper a Hydra app needs (it applies ``hydra.main`` and
-``errors.friendly_errors`` itself).
+this is the only wrapper a Hydra app needs (it applies ``hydra.main`` itself).
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 from collections.abc import Callable
@@ -18,7 +18,13 @@ from omegaconf import DictConfig
 from motionnet_pl.builders import validate_job_config
 from motionnet_pl.config.compose import CONF_DIR
 from motionnet_pl.config.resolvers import register_resolvers
-from motionnet_pl.errors import fail, friendly_errors, hydra_error_types, one_line, user_error_types
+from motionnet_pl.errors import (
+    fail,
+    hydra_error_types,
+    in_multirun,
+    one_line,
+    user_error_types,
+)
 from motionnet_pl.tracking.sweep import check_sweep, fail_open_sweeps
 
 
@@ -68,21 +74,43 @@ def check_before_start(config_name: str, argv: list[str]) -> None:
         HydraConfig.instance().cfg = None  # Hydra sets the job's own
 
 
+def job_errors(task: Callable[[DictConfig], Any]) -> Callable[[DictConfig], Any]:
+    """``task``, whose user error (``errors.user_error_types``) is one line ``error: ...``.
+
+    In a run it exits 2 from inside the job (a raised error would first get Hydra's own
+    ``Error executing job ...`` line). In a multirun job it is printed and raised on: Hydra
+    then records that job as failed and goes on with the others (a ``SystemExit`` inside a
+    joblib worker would abort the whole batch, killing the jobs still running), and reports
+    the failure at the end."""
+
+    @functools.wraps(task)
+    def job(cfg: DictConfig) -> Any:
+        try:
+            return task(cfg)
+        except user_error_types() as err:
+            if in_multirun():
+                print(f"error: {err}", file=sys.stderr)
+                raise
+            fail(str(err))
+
+    return job
+
+
 def run_hydra_app(task: Callable[[DictConfig], Any], config_name: str) -> Any:
     """Run ``task`` as the Hydra app of config ``config_name`` on the command line
     (``sys.argv``); returns what Hydra returns.
 
-    The task runs under ``friendly_errors`` (a user error in a run: one line, exit 2; in a
-    multirun job: printed and raised on, so the sweep goes on). Hydra's errors about the
-    command line or the config (an unknown key, a bad override, an unknown config group
-    option) are one line too, exit 2. ``HYDRA_FULL_ERROR=1`` keeps Hydra's own reporting (full
-    tracebacks) and skips the check before the start.
+    A user error (``errors.user_error_types``) is one line ``error: ...`` and exit 2; in a
+    multirun job it is printed and raised on (``job_errors``), so the sweep goes on.
+    Hydra's errors about the command line or the config (an unknown key, a bad override, an
+    unknown config group option) are one line too, exit 2. ``HYDRA_FULL_ERROR=1`` keeps
+    Hydra's own reporting (full tracebacks) and skips the check before the start.
     """
     import hydra
 
     register_resolvers()  # the configs' ${grid_cells:...} and the like, for the check too
     hydra_main = hydra.main(version_base="1.3", config_path=CONF_DIR, config_name=config_name)(
-        friendly_errors(task)
+        job_errors(task)
     )
     if os.environ.get("HYDRA_FULL_ERROR") == "1":
         return hydra_main()

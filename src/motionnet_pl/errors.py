@@ -6,9 +6,9 @@ tracking store); each family defines its own subclasses (``data.cache.CacheError
 ``checkpoints.loader.CheckpointError``, ...), and ``ConfigError``, which every family raises,
 lives here.
 
-Every console script goes through one wrapper: the argparse tools through ``friendly_errors`` on
-their ``main`` (with ``ArgumentParser``, whose bad argument is the same one line), the Hydra
-apps through ``motionnet_pl.apps.run_hydra_app``, which uses ``friendly_errors`` too.
+Every console script goes through one wrapper: an argparse tool through ``friendly_errors`` on
+its ``main`` (and ``ArgumentParser``, whose bad argument is the same one line), a Hydra app
+through ``motionnet_pl.apps.run_hydra_app``.
 
 This module is a leaf: it imports nothing of ``motionnet_pl`` (Hydra and OmegaConf only inside
 the functions that need them), so every family can import it.
@@ -85,14 +85,12 @@ def friendly_errors(*, also: tuple[type[BaseException], ...] = ()) -> Callable[[
 def friendly_errors(
     fn: Callable[..., Any] | None = None, /, *, also: tuple[type[BaseException], ...] = ()
 ) -> Any:
-    """Decorator of a console entry point: a user error prints ``error: ...`` and exits 2.
+    """Decorator of an argparse tool's ``main``: a user error prints ``error: ...`` on stderr
+    and ``main`` returns ``EXIT_BAD_INPUT`` (the console script exits with it).
 
     ``@friendly_errors`` catches ``user_error_types()``; ``@friendly_errors(also=(ValueError,))``
     also counts the given types as bad input (a tool whose library code raises them for bad
-    arguments). In a multirun job the error is printed and raised on instead: Hydra then
-    records that job as failed and goes on with the others (a ``SystemExit`` inside a joblib
-    worker would abort the whole batch, killing the jobs still running), and reports the
-    failure at the end.
+    arguments). Anything else keeps its traceback.
     """
 
     def decorate(func: Callable[..., Any]) -> Callable[..., Any]:
@@ -101,10 +99,8 @@ def friendly_errors(
             try:
                 return func(*args, **kwargs)
             except (*user_error_types(), *also) as err:
-                if in_multirun():
-                    print(f"error: {err}", file=sys.stderr)
-                    raise
-                fail(str(err))
+                print(f"error: {err}", file=sys.stderr)
+                return EXIT_BAD_INPUT
 
         return wrapper
 

@@ -327,16 +327,21 @@ def report_sweep(client: Any, parent_id: str, out_dir: str | Path, log: bool = T
     return {"rows": rows, "records": records, "paths": paths, "table": paths["md"].read_text()}
 
 
-# report_sweep and latest_parent refuse a run or experiment that is not there with ValueError.
-@friendly_errors(also=(ValueError,))
-def main(argv: list[str] | None = None) -> int:
-    """`motionnet-report`: the paper-style table of an MLflow sweep."""
+def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="motionnet-report", description=main.__doc__)
     p.add_argument("--tracking-uri", required=True, help="e.g. sqlite:///runs/mlflow.db")
     p.add_argument("--experiment", help="MLflow experiment; its newest sweep unless --parent")
     p.add_argument("--parent", help="the sweep's parent run id")
     p.add_argument("--out", required=True, help="folder for report.md, report.csv, report.png")
     p.add_argument("--no-log", action="store_true", help="do not upload to the parent run")
+    return p
+
+
+# report_sweep and latest_parent refuse a run or experiment that is not there with ValueError.
+@friendly_errors(also=(ValueError,))
+def main(argv: list[str] | None = None) -> int:
+    """`motionnet-report`: the paper-style table of an MLflow sweep."""
+    p = build_parser()
     args = p.parse_args(argv)
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
