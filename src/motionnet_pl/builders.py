@@ -158,7 +158,7 @@ def report(cfg: DictConfig, logger, rows: dict[str, dict[str, float]], out_dir: 
     return table
 
 
-def test_and_report(
+def run_test_and_report(
     cfg: DictConfig, trainer: L.Trainer, module: Any, datamodule: Any, logger: Any | None
 ) -> dict[str, Any]:
     """Test ``module``; then, on rank 0, the Static Model row (``baseline_static``) beside
@@ -247,7 +247,7 @@ def fit_and_test(
         if ckpt:
             state = torch.load(ckpt, map_location="cpu", weights_only=True)["state_dict"]
             module.load_state_dict(state)
-        results.update(test_and_report(cfg, trainer, module, datamodule, logger))
+        results.update(run_test_and_report(cfg, trainer, module, datamodule, logger))
         if not trainer.is_global_zero:
             return results
     if logger is not None and cfg.get("log_mlflow_model", True):

@@ -14,7 +14,7 @@ from motionnet_pl.builders import (
     build_loggers,
     build_module,
     print_config,
-    test_and_report,
+    run_test_and_report,
     validate_job_config,
 )
 
@@ -49,7 +49,7 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
     if logger is not None:
         log_config(logger, cfg, out_dir)
         logger.experiment.set_tag(logger.run_id, "checkpoint_format", fmt)
-    results = test_and_report(cfg, trainer, module, datamodule, logger)
+    results = run_test_and_report(cfg, trainer, module, datamodule, logger)
     if logger is not None:
         log_run_metadata(logger, datamodule, out_dir)
     return results

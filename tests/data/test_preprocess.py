@@ -395,7 +395,7 @@ def test_an_input_grid_too_large_for_the_machine_is_refused_before_any_write(
     assert cli_main([*args, "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err == (
-        "motionnet-data preprocess: error: preprocess: a 128 x 128 x 13 input grid with 5 "
+        "error: preprocess: a 128 x 128 x 13 input grid with 5 "
         "frames (the dense occupancy of one clip): about 2.1 MB of memory, more than this "
         "machine's 2.0 MB; use a coarser --voxel (data.grid.voxel_size) or a smaller "
         "--grid-crop\n"

@@ -42,7 +42,7 @@ def _resolved_logger(config: DictConfig) -> dict[str, Any] | None:
 
 
 def check_sweep(config: DictConfig) -> None:
-    """Before the parent run is opened (``utils.errors.check_before_start``): the launcher
+    """Before the parent run is opened (``apps.check_before_start``): the launcher
     and sweeper import, the sweep's config (its values before the swept keys are set)
     passes ``validate_job_config``, and its MLflow store can be reached."""
     from hydra._internal.utils import _locate  # get_class, without its error log
