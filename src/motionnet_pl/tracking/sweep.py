@@ -42,13 +42,13 @@ def _resolved_logger(config: DictConfig) -> dict[str, Any] | None:
 
 
 def check_sweep(config: DictConfig) -> None:
-    """Before the parent run is opened (``utils.errors.check_before_start``): the launcher
+    """Before the parent run is opened (``apps.check_before_start``): the launcher
     and sweeper import, the sweep's config (its values before the swept keys are set)
     passes ``validate_job_config``, and its MLflow store can be reached."""
     from hydra._internal.utils import _locate  # get_class, without its error log
 
     from motionnet_pl.builders import validate_job_config
-    from motionnet_pl.config.schema import ConfigError
+    from motionnet_pl.errors import ConfigError
 
     choices = dict(config.hydra.runtime.choices)
     for group in ("launcher", "sweeper"):
