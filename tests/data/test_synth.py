@@ -33,10 +33,6 @@ def world(tmp_path_factory):
     # The true boxes (no labelling noise), so that box geometry can be checked exactly.
     summary = generate_dataset(root, 1, seed=0, duration_s=2.0, progress=False,
                                world={"annotation_jitter": False})  # fmt: skip
-    print(
-        f"\nsynth benchmark: 1 scene of 2 s, {summary['sweeps']} sweeps, "
-        f"{summary['annotations']} annotations in {summary['seconds']:.2f} s"
-    )
     return root, summary, _tables(root)
 
 
@@ -264,9 +260,6 @@ def test_keyframe_sweeps_resemble_the_real_nuscenes_sweep(world):
     keys = sorted((sd for sd in t["sample_data"] if sd["is_key_frame"]),
                   key=lambda sd: sd["timestamp"])  # fmt: skip
     synth = [_sweep_stats(_load(root, sd)) for sd in keys]
-    print("\nstatistic            real   " + "  ".join(f"key{j:<5}" for j in range(len(synth))))
-    for k in real:
-        print(f"{k:<18} {real[k]:8.3f} " + " ".join(f"{s[k]:8.3f}" for s in synth))
     for s in synth:
         assert abs(s["points"] / real["points"] - 1) <= 0.3
         assert abs(s["z_p50"] - real["z_p50"]) <= 0.4

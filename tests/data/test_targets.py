@@ -1,7 +1,5 @@
 """Targets (SPEC section 2) on a tiny grid, with answers worked out by hand."""
 
-import time
-
 import numpy as np
 import pytest
 
@@ -339,8 +337,9 @@ def test_point_rules_match_a_per_box_loop_on_random_rotated_boxes():
     np.testing.assert_allclose(disp, disp_ref, atol=1e-9)
 
 
-def test_full_resolution_timing_is_printed():
-    """Timing at the SPEC grid (printed, not asserted): targets + occupancy of 5 frames."""
+def test_full_resolution_targets_and_occupancy_have_the_grid_shapes():
+    """At the paper's grid, 30k points and 35 moving boxes: targets and occupancy of 5 frames
+    (their time is the bench's)."""
     rng = np.random.default_rng(0)
     n, k, s = 30_000, 35, 21
     points = np.c_[rng.uniform(-33, 33, (n, 2)), rng.uniform(-3.2, 2.2, n), np.ones((n, 2))]
@@ -355,12 +354,6 @@ def test_full_resolution_timing_is_printed():
     boxes[:, :, 6:] = yaw_to_quat(rng.uniform(-np.pi, np.pi, (k, 1)) + 0.3 * steps)
     categories = rng.integers(1, 5, k)
     grid = Grid()
-    best = np.inf
-    for _ in range(3):
-        start = time.perf_counter()
-        t = compute_targets(points, boxes, categories, grid)
-        for _ in range(5):
-            occupancy(points, grid)
-        best = min(best, time.perf_counter() - start)
-    print(f"compute_targets + 5 x occupancy, 256x256x13, 30k points, 35 boxes: {best:.4f} s")
+    t = compute_targets(points, boxes, categories, grid)
     assert t["disp"].shape == (20, 2, 256, 256) and t["non_empty"].any()
+    assert occupancy(points, grid).shape == (13, 256, 256)

@@ -191,14 +191,12 @@ def test_frame_count_adapts_the_temporal_kernels(frames):
         stpn = STPN(num_frames=frames)
     assert stpn.temporal_kernels == (*by_hand[frames], 0, 0)
     assert stpn.level_frames[1:] == (1, 1, 1)
-    print(f"\nTable 2, {frames} frames: {_full_params(num_frames=frames):,} parameters")
     _one_training_step(STPN(num_frames=frames, channels=NARROW), frames)
 
 
 @pytest.mark.parametrize(("fusion", "block"), TABLE5, ids=[f"{f}-{b}" for f, b in TABLE5])
 def test_table5_variant_trains_one_step(fusion, block):
     torch.manual_seed(0)
-    print(f"\nTable 5, {block} {fusion}: {_full_params(fusion=fusion, block=block):,} parameters")
     _one_training_step(STPN(fusion=fusion, block=block, channels=NARROW), 5)
 
 

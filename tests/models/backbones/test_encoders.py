@@ -97,7 +97,7 @@ TABLE4 = _experiment_rows(4)
 
 
 @pytest.mark.parametrize("row", TABLE4)
-def test_table4_rows_compose_and_train_one_step(row, capsys):
+def test_table4_rows_compose_and_train_one_step(row):
     cfg = _compose(4, row)
     assert cfg.logger.tags.table == "4" and cfg.logger.tags.row == row
     assert cfg.hydra.mode.name == "MULTIRUN"
@@ -118,9 +118,13 @@ def test_table4_rows_compose_and_train_one_step(row, capsys):
     loss = out.disp.square().mean() + out.cls.square().mean()
     loss.backward()
     opt.step()
-    params = sum(p.numel() for p in net.parameters())
-    with capsys.disabled():
-        print(f"\n  table 4 row {row}: {params:,} parameters (16 x 16 grid)")
+    if row == "bev":  # the paper's input: exactly the release network
+        from motionnet_pl.checkpoints.official import build_official_architecture
+
+        release = build_official_architecture()
+        assert sum(p.numel() for p in net.parameters()) == sum(
+            p.numel() for p in release.parameters()
+        )
 
 
 @pytest.mark.parametrize("row", _experiment_rows(3))

@@ -45,9 +45,6 @@ def test_convlstm_is_causal_oldest_frame_first():
 
 def test_encoder_decoder_shapes_params_and_one_training_step():
     torch.manual_seed(0)
-    with torch.device("meta"):
-        full = MotionNet(ConvLSTMEncoderDecoder(), MotionNetHeads())
-    print(f"\nLSTM encoder-decoder: {sum(p.numel() for p in full.parameters()):,} parameters")
     backbone = ConvLSTMEncoderDecoder(num_frames=3, channels=(8, 16, 16))
     assert backbone.out_channels == 8
     net = MotionNet(backbone, MotionNetHeads(in_channels=8, hidden_channels=8))

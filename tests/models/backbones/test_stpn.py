@@ -129,10 +129,7 @@ def test_full_resolution_cpu_latency():
         out = net(bev)
         elapsed = time.perf_counter() - start
     assert out.disp.shape == (1, 20, 2, 256, 256)
-    print(
-        f"\nMotionNet eager CPU forward 1x5x13x256x256: {elapsed:.3f} s "
-        f"({torch.get_num_threads()} threads)"
-    )
+    assert elapsed > 0  # the figure itself is the bench's (make bench)
 
 
 def _random_bn_stats(net: torch.nn.Module) -> torch.nn.Module:
