@@ -5,8 +5,10 @@ defaults:
   - model: motionnet
   - loss: base
   - optim: adam
+  - speed: default         # before trainer: trainer.precision reads speed.precision
   - trainer: default
-  - speed: default
+  - postprocess: default
+  - metrics: default
   - logger: mlflow
   - paths: default
   - hydra: default
@@ -21,11 +23,3 @@ checkpoint_format: auto   # auto | lightning | official (the authors' model_stat
 baseline_static: true
 tags: []                  # MLflow tags of the run (each `name` or `name:value`)
 print_config: true        # print the composed config as a tree at start
-
-postprocess:
-  use_class: true
-  use_state: true
-  min_norm: 0.2
-
-metrics:
-  border: 8

@@ -5,15 +5,17 @@ defaults:
   - model: motionnet
   - loss: base
   - optim: adam
+  - speed: default         # before trainer: trainer.precision reads speed.precision
   - trainer: default
-  - speed: default
+  - postprocess: default
+  - metrics: default
   - logger: mlflow
   - callbacks: default
   - paths: default
   - hydra: default
   - experiment: null
   # After the experiment, so they win over it (as in the Lightning-Hydra template).
-  - hparams_search: null   # -m hparams_search=optuna_lr_batch_loss: an Optuna search
+  - hparams_search: null   # optuna: an Optuna search (a multirun)
   - debug: null            # fdr | limit | overfit | profiler | smoke
 
 task_name: train
@@ -28,13 +30,3 @@ optimized_metric: null   # a key of the results (e.g. test/err_fast_mean) return
 tags: []                 # MLflow tags of the run (each `name` or `name:value`), e.g. tags=[baseline,lr:high]
 print_config: true       # print the composed config as a tree at start
 log_mlflow_model: true   # log the network as an MLflow model (needs an MLflow logger)
-
-# Jitter suppression at inference (SPEC section 3).
-postprocess:
-  use_class: true
-  use_state: true
-  min_norm: 0.2
-
-# Evaluation protocol (SPEC section 5).
-metrics:
-  border: 8

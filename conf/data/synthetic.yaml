@@ -19,8 +19,9 @@ grid:
   y_range: [-32.0, 32.0]
   z_range: [-3.0, 2.0]
   voxel_size: [0.25, 0.25, 0.4]
-num_frames: 5
-frame_spacing: 4
+num_frames: 5            # input frames T (paper Table 2: 2..7)
+frame_spacing: 4         # sweeps between input frames
+future_steps: 20         # predicted future sweeps (the heads read it)
 ego_compensation: true   # false = sync none (older flag)
 # Sweep synchronisation (paper Table 3): gt (recorded ego poses), none, icp (small_gicp).
 sync: gt

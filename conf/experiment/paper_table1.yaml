@@ -1,25 +1,19 @@
 # @package _global_
-# The paper's Table 1 (perception and motion prediction), as one Hydra multirun:
-#   motionnet-train -m experiment=paper_table1
-# Each row (conf/row/t1_*.yaml) is one job and one MLflow run tagged `table` and `row`.
-# One row alone: motionnet-train experiment=paper_table1 row=t1_all_mgda
+# The paper's Table 1 (perception and motion prediction): the Static Model, the LSTM
+# baseline, MotionNet and its consistency terms and MGDA (conf/row/table1/).
+#   motionnet-train -m experiment=paper_table1 [data=nuscenes data.root=...]  # every row
+#   motionnet-train experiment=paper_table1 row=table1/all_mgda  # one row
+# Every row is one job and one MLflow run in experiment motionnet-paper-table1, tagged
+# table=1 and row=<its label> (conf/paper/table.yaml).
 # Official settings (SPEC section 4): the default data, 45 epochs (70 under MGDA).
 defaults:
-  - /row: t1_motionnet
+  - /paper: table
+  - /row: table1/motionnet
   - _self_
 
-task_name: paper_table1
-
-# The release's protocol (README "Paper rows"): its scheduler timing, the last epoch's model.
-optim:
-  scheduler:
-    timing: release
-test_checkpoint: last
-
-logger:
-  experiment_name: motionnet-paper-table1
+table: "1"
 
 hydra:
   sweeper:
     params:
-      row: t1_static,t1_lstm,t1_motionnet,t1_spatial,t1_fg_temporal,t1_bg_temporal,t1_all,t1_mgda,t1_all_mgda
+      row: table1/static,table1/lstm,table1/motionnet,table1/spatial,table1/fg_temporal,table1/bg_temporal,table1/all,table1/mgda,table1/all_mgda

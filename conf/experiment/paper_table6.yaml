@@ -1,26 +1,21 @@
 # @package _global_
-# The paper's Table 6 (training and prediction strategies), as one Hydra multirun:
-#   motionnet-train -m experiment=paper_table6
-# Rows (conf/row/t6_*.yaml): state head on/off, relative offsets vs direct regression, jitter
-# suppression with class / state / both / none. Each row is one job and one MLflow run tagged
-# `table` and `row`. Rows 3-6 differ only at inference: `motionnet-eval` of row 6's checkpoint
-# with `postprocess.use_class=... postprocess.use_state=...` gives them without training.
+# The paper's Table 6 (training and prediction strategies; conf/row/table6/): state head
+# on/off, relative offsets vs direct regression, jitter suppression with class / state / both /
+# none. Rows no_js ... js_both differ only at inference: `motionnet-eval` of js_both's
+# checkpoint with `postprocess.use_class=... postprocess.use_state=...` gives them without
+# training.
+#   motionnet-train -m experiment=paper_table6 [data=nuscenes data.root=...]  # every row
+#   motionnet-train experiment=paper_table6 row=table6/direct  # one row
+# Every row is one job and one MLflow run in experiment motionnet-paper-table6, tagged
+# table=6 and row=<its label> (conf/paper/table.yaml).
 defaults:
-  - /row: t6_6
+  - /paper: table
+  - /row: table6/js_both
   - _self_
 
-task_name: paper_table6
-
-# The release's protocol (README "Paper rows"): its scheduler timing, the last epoch's model.
-optim:
-  scheduler:
-    timing: release
-test_checkpoint: last
-
-logger:
-  experiment_name: motionnet-paper-table6
+table: "6"
 
 hydra:
   sweeper:
     params:
-      row: t6_1,t6_2,t6_3,t6_4,t6_5,t6_6
+      row: table6/no_state_head,table6/direct,table6/no_js,table6/js_class,table6/js_state,table6/js_both

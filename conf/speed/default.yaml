@@ -1,4 +1,6 @@
-# Training and evaluation speed switches of MotionNetModule (all off: plain eager PyTorch).
+# How fast the module trains and tests (all off: plain eager fp32 PyTorch). The one place for
+# the numeric precision: trainer.precision reads speed.precision.
+precision: 32-true     # Lightning's precision: 32-true, bf16-mixed (autocast), 16-mixed, ...
 channels_last: false   # conv weights and the BEV input in channels-last memory order
 compile: false         # torch.compile the network: true, or a mapping of torch.compile kwargs
 # Test with the deployment path (motionnet_pl.deploy.fast.compile_for_inference) instead of the

@@ -1,4 +1,5 @@
-# bf16 mixed precision (autocast) on CPU (AVX512-BF16 / AMX) or GPU: `trainer=bf16`.
+# @package _global_
+# The old name of `speed=bf16` (the precision is set in the speed group): the default trainer.
 defaults:
-  - default
-precision: bf16-mixed
+  - default@trainer
+  - override /speed: bf16

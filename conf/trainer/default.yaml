@@ -3,7 +3,7 @@ default_root_dir: ${paths.output_dir}
 max_epochs: 45
 accelerator: auto
 devices: 1
-precision: 32-true
+precision: ${speed.precision}   # set by the speed group (speed=bf16, speed=fast)
 log_every_n_steps: 10
 check_val_every_n_epoch: 1
 deterministic: false

@@ -55,6 +55,8 @@ def test_shipped_configs_pass(overrides):
         ("metrics.border=32", "config metrics.border=32: expected a value in 0..31: 32 cells"),
         ("metrics.border=-1", "config metrics.border=-1: expected a value in 0..31"),
         ("data.strict_categories=maybe", "data.strict_categories='maybe': expected bool"),
+        ("speed.precision=bf16-mix", "config speed.precision='bf16-mix': expected one of 64-true"),
+        ("test_checkpoint=first", "config test_checkpoint='first': expected one of last, best"),
     ],
 )
 def test_bad_values_are_refused_with_the_key_path(override, expected):
@@ -122,3 +124,54 @@ def test_a_millimetre_voxel_is_refused_at_start_in_one_line(tmp_path):
     assert lines[0].startswith("error: config data.grid.voxel_size=[0.001,0.001,0.4]: expected a")
     assert "16000 x 16000 x 13 cells" in lines[0] and "TB" in lines[0]
     assert not (tmp_path / "data_cache").exists()  # refused before any data was written
+
+
+def test_the_precisions_are_lightnings():
+    import typing
+
+    from lightning.fabric.connector import _PRECISION_INPUT
+
+    from motionnet_pl.config.schema import PRECISIONS
+
+    def values(tp):
+        args = typing.get_args(tp)
+        return {v for a in args for v in values(a)} if typing.get_origin(tp) else {tp}
+
+    assert set(PRECISIONS) == values(_PRECISION_INPUT)
+
+
+def test_the_schemas_hold_no_defaults():
+    """The YAML holds the defaults; a schema field has none (every nested schema too)."""
+    import dataclasses
+    import typing
+
+    from motionnet_pl.config.schema import GROUP_SCHEMAS
+
+    seen, todo = set(), list(GROUP_SCHEMAS.values())
+    while todo:
+        schema = todo.pop()
+        seen.add(schema.__name__)
+        for f in dataclasses.fields(schema):
+            assert f.default is dataclasses.MISSING, f"{schema.__name__}.{f.name}"
+            assert f.default_factory is dataclasses.MISSING, f"{schema.__name__}.{f.name}"
+        types = list(typing.get_type_hints(schema).values())
+        while types:  # the schemas inside unions, lists and mappings too
+            tp = types.pop()
+            types += typing.get_args(tp)
+            todo += [tp] if dataclasses.is_dataclass(tp) and tp.__name__ not in seen else []
+    assert seen == {
+        *("DataSchema", "GridSchema", "SyntheticSchema", "ModelSchema", "BackboneSchema"),
+        *("HeadsSchema", "LossSchema", "LossTermSchema", "OptimSchema", "OptimizerSchema"),
+        *("SchedulerSchema", "SpeedSchema", "InferenceSchema"),
+    }
+
+
+def test_a_key_the_config_leaves_out_is_checked_at_its_constructor_default(monkeypatch):
+    import motionnet_pl.config.schema as schema
+
+    # Smoke: 4096 cells x 4761 bytes per clip; without data.batch_size the data module's
+    # default 8 clips: 155,975,680 bytes, more than 100 MB.
+    monkeypatch.setattr(schema, "machine_memory_bytes", lambda: 100_000_000)
+    validate_config(compose_train("experiment=smoke"))
+    with pytest.raises(ConfigError, match=r"8 clips per batch .*: about 156.0 MB of memory"):
+        validate_config(compose_train("experiment=smoke", "~data.batch_size"))

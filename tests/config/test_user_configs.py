@@ -62,6 +62,48 @@ def test_trainer_presets(trainer, accelerator, extra):
     assert {k: cfg[k] for k in extra} == extra
 
 
+@pytest.mark.parametrize(
+    ("overrides", "precision", "channels_last", "compile"),
+    [
+        ([], "32-true", False, False),
+        (["speed=bf16"], "bf16-mixed", False, False),
+        (["speed=fast"], "bf16-mixed", True, True),
+        (["trainer=bf16"], "bf16-mixed", False, False),  # the old route: speed=bf16
+        (["trainer=gpu", "speed=fast"], "bf16-mixed", True, True),
+        (["speed.precision=16-mixed"], "16-mixed", False, False),
+    ],
+)
+def test_the_speed_group_sets_the_trainers_precision(overrides, precision, channels_last, compile):
+    cfg = compose_train(*overrides)
+    assert cfg.trainer.precision == cfg.speed.precision == precision
+    assert (cfg.speed.channels_last, cfg.speed.compile) == (channels_last, compile)
+
+
+def test_trainer_bf16_is_the_default_trainer_with_speed_bf16():
+    old, new = compose_train("trainer=bf16"), compose_train("speed=bf16")
+    assert old.hydra.runtime.choices.speed == "bf16"
+    assert OmegaConf.to_container(old.trainer) == OmegaConf.to_container(new.trainer)
+
+
+@pytest.mark.parametrize("app", ["train", "eval"])
+def test_both_apps_read_postprocess_and_metrics_from_their_groups(app):
+    cfg = compose_config(app, "postprocess.min_norm=0.1", "metrics.border=4")
+    assert cfg.hydra.runtime.choices.postprocess == cfg.hydra.runtime.choices.metrics == "default"
+    assert OmegaConf.to_container(cfg.postprocess) == {
+        "use_class": True,
+        "use_state": True,
+        "min_norm": 0.1,
+    }
+    assert OmegaConf.to_container(cfg.metrics) == {"border": 4}
+
+
+def test_nuscenes_data_writes_every_key_of_the_synthetic_one_but_the_world():
+    nuscenes, synthetic = compose_train("data=nuscenes").data, compose_train().data
+    assert set(nuscenes) == set(synthetic) - {"synthetic"}
+    assert nuscenes.split == "release" and synthetic.split == "auto"
+    assert OmegaConf.to_container(nuscenes.grid) == OmegaConf.to_container(synthetic.grid)
+
+
 def test_hparams_search_searches_lr_batch_and_loss_weights_with_our_optuna_sweeper():
     cfg = compose_train("hparams_search=optuna")
     assert cfg.hydra.sweeper._target_ == "hydra_plugins.motionnet_optuna.sweeper.OptunaSweeper"

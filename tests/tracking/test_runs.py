@@ -18,9 +18,9 @@ import pytest
 import torch
 
 from motionnet_pl.tracking.model import PackedMotionNet
-from motionnet_pl.tracking.runs import git_commit, row_name
+from motionnet_pl.tracking.runs import DEFAULT_TABLE, git_commit, job_tags, row_name
 from motionnet_pl.tracking.store import TrackingError, check_tracking_uri
-from tests.helpers import BIN, free_port, run_app
+from tests.helpers import BIN, compose_train, free_port, run_app
 
 
 def test_a_multirun_is_one_parent_with_two_tagged_children(sweep):
@@ -112,6 +112,23 @@ def test_row_names_come_from_the_overrides_without_the_experiment():
         "seed=1 optim.optimizer.lr=0.001"
     )
     assert row_name(["experiment=smoke"], "MotionNet") == "MotionNet"
+
+
+def test_a_paper_row_is_tagged_with_its_table_and_label_and_other_runs_by_their_overrides():
+    tags = job_tags(compose_train("experiment=paper_table3", "row=table3/icp"))
+    assert (tags["experiment"], tags["table"], tags["row"], tags["method_name"]) == (
+        "paper_table3",
+        "3",
+        "ICP",
+        "ICP",
+    )
+    assert tags["overrides"] == "experiment=paper_table3 row=table3/icp"
+    plain = job_tags(compose_train("experiment=smoke", "seed=1"))
+    assert (plain["table"], plain["row"], plain["method_name"]) == (
+        DEFAULT_TABLE,
+        "seed=1",
+        "MotionNet",
+    )
 
 
 def test_an_unreachable_tracking_server_is_named_before_training(sweep):

@@ -1,4 +1,5 @@
 # @package _global_
-# Table 3 row "GT Synch.": past sweeps moved by the recorded ego poses (the default).
+# Paper, Table 3: past sweeps moved by the recorded ego poses (the default).
+row: GT Synch.
 data:
   sync: gt

@@ -1,4 +1,5 @@
 # @package _global_
-# Table 3 row "ICP": consecutive input frames registered by GICP (small_gicp), estimates chained.
+# Paper, Table 3: consecutive input frames registered by GICP (small_gicp), estimates chained.
+row: ICP
 data:
   sync: icp

@@ -1,4 +1,5 @@
 # @package _global_
-# Table 3 row "No Synch.": every sweep stays in its own sensor frame.
+# Paper, Table 3: every sweep stays in its own sensor frame.
+row: No Synch.
 data:
   sync: none

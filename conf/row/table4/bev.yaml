@@ -1,4 +1,5 @@
 # @package _global_
-# Table 4 row "BEV": binary occupancy on the default voxel (the default model and data).
+# Paper, Table 4: binary occupancy on the default voxel (the default model and data).
+row: BEV
 data:
   representation: bev

@@ -1,6 +1,7 @@
 # @package _global_
-# Table 4 row "Pillar": PointPillars-style pillar features from the cached points.
+# Paper, Table 4: PointPillars-style pillar features from the cached points.
 defaults:
   - override /model/backbone: pillar_stpn
+row: Pillar
 data:
   representation: pillar

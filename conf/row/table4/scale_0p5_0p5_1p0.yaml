@@ -1,7 +1,8 @@
 # @package _global_
-# Table 4 row "(0.5, 0.5, 1.0) Delta": BEV occupancy on voxels (0.25, 0.25, 0.4) x (0.5, 0.5, 1.0),
-# mapped onto the unchanged 256 x 256 target grid (space-to-depth for the finer x/y).
+# Paper, Table 4: BEV occupancy on voxels data.grid.voxel_size x (0.5, 0.5, 1.0), mapped onto
+# the unchanged target grid (space-to-depth for a finer x/y).
 defaults:
   - override /model/backbone: bev_scaled_stpn
+row: "(0.5, 0.5, 1.0) Delta"
 data:
   input_voxel_scale: [0.5, 0.5, 1.0]

@@ -1,6 +1,7 @@
 # @package _global_
-# Table 4 row "Voxel": VoxelNet-style voxel features from the cached points.
+# Paper, Table 4: VoxelNet-style voxel features from the cached points.
 defaults:
   - override /model/backbone: voxel_stpn
+row: Voxel
 data:
   representation: voxel

@@ -11,8 +11,10 @@ the composed config against these schemas before anything is built or written:
   to evaluate, and the grid's estimated memory need (``estimate_memory_bytes``) fits the
   machine's memory.
 
-The schemas are dataclasses (the types and bounds of the fields code reads); a ``_target_`` node
-also accepts every keyword its target takes, so a new constructor argument needs no schema edit.
+The schemas are dataclasses (the types and bounds of the fields code reads) without defaults:
+those are written once, in the YAML under ``conf/`` (a key the YAML leaves out takes its
+target's constructor default, which the cross-field rules read). A ``_target_`` node also
+accepts every keyword its target takes, so a new constructor argument needs no schema edit.
 """
 
 from __future__ import annotations
@@ -35,159 +37,168 @@ class ConfigError(ValueError):
 
 
 # ---------------------------------------------------------------------------------- schemas
-# Field metadata: ``ge`` / ``gt`` / ``le`` bounds, ``choices``, ``length`` for lists.
-def _f(default: Any = dataclasses.MISSING, **meta: Any) -> Any:
-    if isinstance(default, list):
-        return field(default_factory=lambda: list(default), metadata=meta)
-    return field(default=default, metadata=meta)
+# The schemas hold no defaults: the YAML under conf/ (or a target's constructor) is the one copy.
+# A field is checked when the composed node has it. Metadata: ``ge`` / ``gt`` / ``le`` bounds,
+# ``choices``, ``length`` for lists, ``increasing``.
+def _f(**rules: Any) -> Any:
+    return field(metadata=rules)
 
 
 @dataclass
 class GridSchema:
     """``data.grid``: crop (m, strict bounds) and voxel size (m)."""
 
-    _target_: str = "motionnet_pl.data.grid.Grid"
-    x_range: list[float] = _f([-32.0, 32.0], length=2)
-    y_range: list[float] = _f([-32.0, 32.0], length=2)
-    z_range: list[float] = _f([-3.0, 2.0], length=2)
-    voxel_size: list[float] = _f([0.25, 0.25, 0.4], length=3, gt=0)
+    _target_: str
+    x_range: list[float] = _f(length=2)
+    y_range: list[float] = _f(length=2)
+    z_range: list[float] = _f(length=2)
+    voxel_size: list[float] = _f(length=3, gt=0)
 
 
 @dataclass
 class SyntheticSchema:
     """``data.synthetic``: keyword arguments of ``synth.generate_dataset``."""
 
-    num_scenes: int = _f(12, ge=1)
-    seed: int = 0
-    duration_s: float = _f(20.0, gt=0)
-    workers: int = _f(1, ge=1)
+    num_scenes: int = _f(ge=1)
+    seed: int
+    duration_s: float = _f(gt=0)
+    workers: int = _f(ge=1)
     # synth.config.WorldConfig as a dict; its keys, categories and weights are checked there.
-    world: dict[str, Any] | None = None
+    world: dict[str, Any] | None
 
 
 @dataclass
 class DataSchema:
     """``data``: the DataModule (dataset root, cache, clip settings, loaders)."""
 
-    _target_: str = "motionnet_pl.data.datamodule.MotionNetDataModule"
-    root: str | None = None
-    cache_dir: str = ""
-    synthetic: SyntheticSchema | None = None
-    grid: GridSchema = field(default_factory=GridSchema)
-    num_frames: int = _f(5, ge=2, le=7)
-    frame_spacing: int = _f(4, ge=1)
-    future_steps: int = _f(20, ge=1)
-    ego_compensation: bool = True
-    workers: int = _f(1, ge=1)
-    batch_size: int = _f(8, ge=1)
-    eval_batch_size: int = _f(1, ge=1)
-    num_workers: int = _f(0, ge=0)
-    pin_memory: bool = False
-    persistent_workers: bool = False
-    pairs: bool = False
-    split: str = _f("auto", choices=("auto", "release", "devkit", "root"))
-    train_clips: str = _f("all", choices=("all", "keyframes"))
-    limit_clips: int | None = _f(None, ge=1)
-    on_error: str = _f("skip", choices=("skip", "raise"))
-    on_bad_clip: str = _f("raise", choices=("skip", "raise"))
-    strict_categories: bool = True
+    _target_: str
+    root: str | None
+    cache_dir: str
+    synthetic: SyntheticSchema | None
+    grid: GridSchema
+    num_frames: int = _f(ge=2, le=7)
+    frame_spacing: int = _f(ge=1)
+    future_steps: int = _f(ge=1)
+    ego_compensation: bool
+    workers: int = _f(ge=1)
+    batch_size: int = _f(ge=1)
+    eval_batch_size: int = _f(ge=1)
+    num_workers: int = _f(ge=0)
+    pin_memory: bool
+    persistent_workers: bool
+    pairs: bool
+    split: str = _f(choices=("auto", "release", "devkit", "root"))
+    train_clips: str = _f(choices=("all", "keyframes"))
+    limit_clips: int | None = _f(ge=1)
+    on_error: str = _f(choices=("skip", "raise"))
+    on_bad_clip: str = _f(choices=("skip", "raise"))
+    strict_categories: bool
 
 
 @dataclass
 class BackboneSchema:
     """``model.backbone``: any backbone; ``in_channels`` = Z cells, ``num_frames`` = T."""
 
-    _target_: str = ""
-    in_channels: int = _f(13, ge=1)
-    num_frames: int = _f(5, ge=2, le=7)
+    _target_: str
+    in_channels: int = _f(ge=1)
+    num_frames: int = _f(ge=2, le=7)
 
 
 @dataclass
 class HeadsSchema:
     """``model.heads``: the three heads on the backbone's feature map."""
 
-    _target_: str = ""
-    in_channels: int = _f(32, ge=1)
-    num_classes: int = _f(5, ge=2)
-    num_states: int = _f(2, ge=2)
-    future_steps: int = _f(20, ge=1)
+    _target_: str
+    in_channels: int = _f(ge=1)
+    num_classes: int = _f(ge=2)
+    num_states: int = _f(ge=2)
+    future_steps: int = _f(ge=1)
 
 
 @dataclass
 class ModelSchema:
     """``model``: a network; MotionNet = backbone + heads."""
 
-    _target_: str = ""
-    backbone: BackboneSchema | None = None
-    heads: HeadsSchema | None = None
+    _target_: str
+    backbone: BackboneSchema | None
+    heads: HeadsSchema | None
 
 
 @dataclass
 class LossTermSchema:
     """``loss.terms.<name>``: one term; ``weight`` multiplies it in the sum."""
 
-    _target_: str = ""
-    weight: float = _f(1.0, ge=0)
-    class_weights: list[float] | None = _f(None, length=5, ge=0)
-    state_weights: list[float] | None = _f(None, length=2, ge=0)
+    _target_: str
+    weight: float = _f(ge=0)
+    class_weights: list[float] | None = _f(length=5, ge=0)
+    state_weights: list[float] | None = _f(length=2, ge=0)
 
 
 @dataclass
 class LossSchema:
     """``loss``: the terms, name -> term (null drops a term)."""
 
-    terms: dict[str, LossTermSchema | None] = field(default_factory=dict)
+    terms: dict[str, LossTermSchema | None]
 
 
 @dataclass
 class OptimizerSchema:
     """``optim.optimizer``: a ``torch.optim`` partial."""
 
-    _target_: str = "torch.optim.Adam"
-    _partial_: bool = True
-    lr: float = _f(0.0016, gt=0)
-    weight_decay: float = _f(0.0, ge=0)
+    _target_: str
+    _partial_: bool
+    lr: float = _f(gt=0)
+    weight_decay: float = _f(ge=0)
 
 
 @dataclass
 class SchedulerSchema:
     """``optim.scheduler``: an LR scheduler partial (epochs)."""
 
-    _target_: str = "motionnet_pl.optim.schedule.multistep_lr"
-    _partial_: bool = True
-    milestones: list[int] = _f([10, 20, 30, 40], ge=1, increasing=True)
-    gamma: float = _f(0.5, gt=0, le=1)
-    timing: str = _f("lightning", choices=("lightning", "release"))
+    _target_: str
+    _partial_: bool
+    milestones: list[int] = _f(ge=1, increasing=True)
+    gamma: float = _f(gt=0, le=1)
+    timing: str = _f(choices=("lightning", "release"))
 
 
 @dataclass
 class OptimSchema:
     """``optim``: optimizer and LR schedule."""
 
-    optimizer: OptimizerSchema = field(default_factory=OptimizerSchema)
-    scheduler: SchedulerSchema | None = None
-    mgda: dict[str, Any] | None = None
+    optimizer: OptimizerSchema
+    scheduler: SchedulerSchema | None
+    mgda: dict[str, Any] | None
 
 
 @dataclass
 class InferenceSchema:
     """``speed.inference``: ``compile_for_inference`` arguments used by the test loop."""
 
-    precision: str = _f("fp32", choices=("fp32", "bf16"))
-    backend: str | None = "inductor"
-    channels_last: bool = True
-    fold_bn: bool = True
-    compile: bool = True
-    frame_by_frame: bool = False
+    precision: str = _f(choices=("fp32", "bf16"))
+    backend: str | None
+    channels_last: bool
+    fold_bn: bool
+    compile: bool
+    frame_by_frame: bool
+
+
+# Lightning's ``Trainer(precision=...)`` values (lightning.fabric.connector._PRECISION_INPUT).
+PRECISIONS = (
+    "64-true", "32-true", "16-mixed", "bf16-mixed", "16-true", "bf16-true",
+    "transformer-engine", "transformer-engine-float16", "64", "32", "16", "bf16", 64, 32, 16,
+)  # fmt: skip
 
 
 @dataclass
 class SpeedSchema:
-    """``speed``: training and evaluation speed switches of ``MotionNetModule``."""
+    """``speed``: the numeric precision (``trainer.precision`` reads it) and the training and
+    evaluation speed switches of ``MotionNetModule``."""
 
-    channels_last: bool = False
-    compile: bool | dict[str, Any] = False
-    inference: InferenceSchema | None = None
+    precision: Any = _f(choices=PRECISIONS)
+    channels_last: bool
+    compile: bool | dict[str, Any]
+    inference: InferenceSchema | None
 
 
 # Which weights the test after training uses: the last epoch's (the release) or the best on val.
@@ -225,18 +236,33 @@ def _fail(path: str, value: Any, expected: str) -> None:
     raise ConfigError(f"config {path}={_fmt(value)}: expected {expected}")
 
 
-def _target_params(target: Any) -> set[str] | None:
-    """Keyword names a ``_target_`` takes; None when it takes ``**kwargs`` or cannot be read."""
+def _target_signature(target: Any) -> inspect.Signature | None:
+    """The signature of a ``_target_``; None when it cannot be located or read."""
     from hydra._internal.utils import _locate
 
     try:
-        obj = _locate(str(target))
-        sig = inspect.signature(obj)
+        return inspect.signature(_locate(str(target)))
     except Exception:  # noqa: BLE001 - instantiate reports an unknown target with its own message
+        return None
+
+
+def _target_params(target: Any) -> set[str] | None:
+    """Keyword names a ``_target_`` takes; None when it takes ``**kwargs`` or cannot be read."""
+    sig = _target_signature(target)
+    if sig is None:
         return None
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values()):
         return None
     return {n for n, p in sig.parameters.items() if p.kind is not inspect.Parameter.VAR_POSITIONAL}
+
+
+def _with_target_defaults(node: Mapping[str, Any]) -> dict[str, Any]:
+    """``node`` over the keyword defaults of its ``_target_``'s constructor: the values the
+    built object will have where the config leaves a key out."""
+    sig = _target_signature(node["_target_"]) if "_target_" in node else None
+    params = sig.parameters.values() if sig is not None else ()
+    defaults = {p.name: p.default for p in params if p.default is not inspect.Parameter.empty}
+    return {**defaults, **node}
 
 
 def _check_bounds(path: str, value: Any, meta: Mapping[str, Any]) -> None:
@@ -255,7 +281,7 @@ def _check_bounds(path: str, value: Any, meta: Mapping[str, Any]) -> None:
     if any(isinstance(v, float) and not math.isfinite(v) for v in nums):
         _fail(path, value, "finite numbers")
     if "choices" in meta and value not in meta["choices"]:
-        _fail(path, value, f"one of {', '.join(meta['choices'])}")
+        _fail(path, value, f"one of {', '.join(map(str, meta['choices']))}")
     if "length" in meta and isinstance(value, list) and len(value) != meta["length"]:
         _fail(path, value, f"a list of {meta['length']} values")
     if (
@@ -404,9 +430,12 @@ def _check_memory(data: Mapping[str, Any], cells: dict[str, int]) -> None:
     if not all(k in cells for k in ("x_range", "y_range", "z_range")):
         return
     h, w, z = cells["x_range"], cells["y_range"], cells["z_range"]
-    frames, steps = int(data.get("num_frames", 5)), int(data.get("future_steps", 20))
-    batch = int(data.get("batch_size", 8)) * (2 if data.get("pairs") else 1)
-    clips = max(batch, int(data.get("eval_batch_size", 1)))
+    keys = ("num_frames", "future_steps", "batch_size", "eval_batch_size")
+    if not all(isinstance(data.get(k), int) for k in keys):
+        return
+    frames, steps = data["num_frames"], data["future_steps"]
+    batch = data["batch_size"] * (2 if data.get("pairs") else 1)
+    clips = max(batch, data["eval_batch_size"])
     refusal = memory_refusal(
         estimate_memory_bytes(h * w, z, frames, steps, clips),
         f"{h} x {w} x {z} cells, {frames} frames and {clips} clips per batch (estimate: input, "
@@ -434,13 +463,18 @@ def _check_border(metrics: Mapping[str, Any], cells: dict[str, int]) -> None:
 
 
 def _cross_checks(groups: dict[str, Any]) -> None:
-    data, model = groups.get("data") or {}, groups.get("model") or {}
+    # Keys a config leaves out take their constructor's defaults (the data module's, the grid's).
+    data = _with_target_defaults(groups.get("data") or {})
+    model = groups.get("model") or {}
     grid = data.get("grid") or {}
+    grid = _with_target_defaults(grid) if isinstance(grid, Mapping) else {}
     voxel = grid.get("voxel_size")
     cells: dict[str, int] = {}
     if voxel and len(voxel) == 3:
         for axis, name in ((0, "x_range"), (1, "y_range"), (2, "z_range")):
-            lo, hi = grid.get(name, (0.0, 1.0))
+            if name not in grid:
+                continue
+            lo, hi = grid[name]
             if not hi > lo:
                 _fail(f"data.grid.{name}", [lo, hi], "[min, max] with max > min")
             n = (hi - lo) / voxel[axis]
@@ -478,11 +512,11 @@ def _cross_checks(groups: dict[str, Any]) -> None:
                     f"got {cells[name]} cells",
                 )
     heads = model.get("heads") or {}
-    steps = data.get("future_steps", 20)
-    if "future_steps" in heads and heads["future_steps"] != steps:
+    steps = data.get("future_steps")
+    if "future_steps" in heads and steps is not None and heads["future_steps"] != steps:
         _fail("model.heads.future_steps", heads["future_steps"], f"data.future_steps={steps}")
     _check_border(groups.get("metrics") or {}, cells)
-    if data:
+    if groups.get("data"):
         _check_memory(data, cells)
 
 
@@ -511,6 +545,5 @@ def validate_config(cfg: DictConfig) -> None:
         except Exception as err:  # noqa: BLE001 - a broken interpolation: name the group
             raise ConfigError(f"config metrics: cannot resolve ({err})") from None
     _cross_checks(groups)
-    which = cfg.get("test_checkpoint", "best")
-    if which not in TEST_CHECKPOINTS:
-        _fail("test_checkpoint", which, f"one of {', '.join(TEST_CHECKPOINTS)}")
+    if "test_checkpoint" in cfg and cfg.test_checkpoint not in TEST_CHECKPOINTS:
+        _fail("test_checkpoint", cfg.test_checkpoint, f"one of {', '.join(TEST_CHECKPOINTS)}")

@@ -53,7 +53,10 @@ def missing_values(cfg: DictConfig) -> list[str]:
 
 
 # Groups first, in the order data flows through the platform; the remaining keys after them.
-TREE_ORDER = ("data", "model", "loss", "optim", "trainer", "speed", "callbacks", "logger", "paths")
+TREE_ORDER = (
+    *("data", "model", "loss", "optim", "speed", "trainer", "postprocess", "metrics"),
+    *("callbacks", "logger", "paths"),
+)
 
 
 def config_tree(cfg: DictConfig, resolve: bool = True) -> str:

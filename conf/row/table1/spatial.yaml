@@ -1,0 +1,9 @@
+# @package _global_
+# Paper, Table 1: MotionNet with the L_s consistency term, trained on pairs as one batch of 2B
+# clips with the release's pair schedule (SPEC section 4).
+defaults:
+  - override /loss: spatial
+  - override /optim: adam_pairs
+row: "MotionNet + L_s"
+data:
+  pairs: true

@@ -1,0 +1,5 @@
+# @package _global_
+# Paper, Table 2: 5 input frames (the cache and the STPN's temporal kernels follow).
+row: MotionNet (${data.num_frames} frames)
+data:
+  num_frames: 5

@@ -1,0 +1,5 @@
+# @package _global_
+# Paper, Table 5: the STPN of model/backbone=stpn_s3d (its file says what it changes).
+defaults:
+  - override /model/backbone: stpn_s3d
+row: Mid fusion (S3D)
