@@ -1,6 +1,6 @@
 """The embedded default (`make train`) learns motion: MotionNet beats the Static Model.
 
-About 10 minutes on a 2-core CPU, so marked slow (`make test-slow`).
+A full training run (its time: BENCHMARKS.md), so marked slow (`make test-slow`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from tests.helpers import run_app
 
 @pytest.mark.slow
 def test_default_experiment_beats_the_static_model_on_held_out_scenes(tmp_path):
-    # `make train` takes about 9 minutes alone on the 2 cores: room for a shared machine.
+    # The timeout leaves room for a machine shared with other jobs.
     proc = run_app("motionnet-train", tmp_path, "experiment=default", timeout=1800)
     assert proc.returncode == 0, proc.stderr[-3000:]
     tables = sorted((tmp_path / "runs" / "train").glob("*/eval_table.json"))

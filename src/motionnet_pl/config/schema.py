@@ -1,4 +1,4 @@
-"""Structured configs: dataclass schemas of the data, grid, model, loss and optim groups.
+"""Structured configs: dataclass schemas of the data, grid, model, loss, optim and speed groups.
 
 ``validate_config(cfg)`` runs at the start of ``motionnet-train`` / ``motionnet-eval`` and checks
 the composed config against these schemas before anything is built or written:
