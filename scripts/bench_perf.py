@@ -654,7 +654,7 @@ def render(args, results: dict, started: str, load_start: str) -> str:
             "",
             "`MotionNetModule` with its speed switches: forward (both clips of a pair when a "
             "term needs it), loss terms, backward, Adam. bf16 autocast = Lightning's "
-            "`precision=bf16-mixed` (`trainer=bf16`); channels-last and torch.compile = "
+            "`precision=bf16-mixed` (`speed=bf16`); channels-last and torch.compile = "
             "`speed.channels_last`, `speed.compile`; all three = `speed=fast`.",
             "",
             train_table(results["train"]),

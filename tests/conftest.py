@@ -60,3 +60,14 @@ def sweep(tmp_path_factory, smoke_data):
     assert len(parents) == 1, [r.data.tags for r in runs]
     children = [r for r in runs if r.data.tags.get("mlflow.parentRunId")]
     return home, client, parents[0], children
+
+
+# Under pytest-xdist (`make test` runs two workers), every test of the trained smoke home runs
+# in one worker, so the home and the sweep are built once per run.
+SMOKE_HOME_FIXTURES = {"home", "smoke_data", "sweep"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if SMOKE_HOME_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.xdist_group("smoke_home"))

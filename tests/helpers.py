@@ -41,6 +41,22 @@ def run_app(
     )
 
 
+def run_main(monkeypatch, capsys, main, argv: list[str], home: Path | None = None):
+    """Run a console script's ``main()`` in this process with ``sys.argv = argv`` (and
+    ``MOTIONNET_HOME=home``): ``(exit status, stdout, stderr)``. Cheaper than ``run_app`` for
+    what an app refuses."""
+    monkeypatch.setattr(sys, "argv", argv)
+    if home is not None:
+        monkeypatch.setenv("MOTIONNET_HOME", str(home))
+    try:
+        result = main()
+        code = result if isinstance(result, int) else 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
 def fast_overrides(data_dir: Path) -> list[str]:
     """Smoke settings without the slow extras (test loop, figures, model export)."""
     out = [

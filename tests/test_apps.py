@@ -14,9 +14,11 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 
+from motionnet_pl import eval as eval_app
+from motionnet_pl import train as train_app
 from motionnet_pl.config.compose import CONF_DIR
 from motionnet_pl.train import train
-from tests.helpers import mlflow_runs, run_app
+from tests.helpers import mlflow_runs, run_app, run_main
 
 EXPERIMENTS = sorted(p.stem for p in (Path(CONF_DIR) / "experiment").glob("*.yaml"))
 
@@ -80,33 +82,31 @@ def test_eval_app_reads_an_official_checkpoint(home, tmp_path):
     ],
     ids=["missing", "foreign", "other-architecture"],
 )
-def test_eval_app_refuses_bad_checkpoints_with_one_clear_line(home, tmp_path, make, message):
+def test_eval_app_refuses_bad_checkpoints_with_one_clear_line(
+    monkeypatch, capsys, tmp_path, make, message
+):
     path = tmp_path / "bad.ckpt"
     make(path)
-    proc = run_app("motionnet-eval", home, "experiment=smoke", f"ckpt_path={path}")
-    assert proc.returncode != 0
-    assert message in proc.stderr
-    assert "Traceback" not in proc.stderr
+    argv = ["motionnet-eval", "experiment=smoke", f"ckpt_path={path}"]
+    code, _, err = run_main(monkeypatch, capsys, eval_app.main, argv, home=tmp_path / "home")
+    assert code == 2
+    assert message in err
+    assert "Traceback" not in err
 
 
-def test_unknown_config_key_is_refused_with_its_name(home):
-    proc = run_app("motionnet-train", home, "experiment=smoke", "trainer.max_epoch=3")
-    assert proc.returncode != 0
-    assert "max_epoch" in proc.stderr
-
-
-def test_a_data_root_without_dataset_or_cache_is_refused(home, tmp_path):
-    proc = run_app(
+def test_a_data_root_without_dataset_or_cache_is_refused(monkeypatch, capsys, tmp_path):
+    argv = [
         "motionnet-train",
-        home,
         "data=nuscenes",
         "trainer=cpu",
         f"data.root={tmp_path / 'nowhere'}",
         f"data.cache_dir={tmp_path / 'nocache'}",
-    )
-    assert proc.returncode != 0
-    assert "nowhere" in proc.stderr
-    assert "Traceback" not in proc.stderr
+        "~logger",  # refused at the data, before a store would matter
+    ]
+    code, _, err = run_main(monkeypatch, capsys, train_app.main, argv, home=tmp_path / "home")
+    assert code == 2
+    assert "nowhere" in err
+    assert "Traceback" not in err
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)

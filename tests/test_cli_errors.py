@@ -18,6 +18,7 @@ from motionnet_pl.deploy import export, predict
 from motionnet_pl.errors import friendly_errors, one_line
 from motionnet_pl.tracking import report
 from motionnet_pl.vis import cli as vis
+from tests.helpers import run_main
 
 PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
 HYDRA_APPS = {"motionnet-train": "train", "motionnet-eval": "eval"}  # script -> config name
@@ -40,14 +41,6 @@ def test_every_console_script_goes_through_the_one_wrapper_of_its_kind(monkeypat
         monkeypatch.setattr(module, "run_hydra_app", lambda task, config: ran.append(config))
         getattr(module, name)()
         assert ran.pop() == HYDRA_APPS[script], f"{script}: main() is not run_hydra_app"
-
-
-def run_main(monkeypatch, capsys, main, argv):
-    """Run a Hydra app's ``main()`` with ``argv``; returns (exit code, stderr)."""
-    monkeypatch.setattr(sys, "argv", argv)
-    with pytest.raises(SystemExit) as exc:
-        main()
-    return exc.value.code, capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
@@ -93,7 +86,7 @@ def test_hydra_apps_refuse_bad_input_in_one_line(monkeypatch, capsys, tmp_path, 
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     monkeypatch.setenv("MOTIONNET_HOME", str(tmp_path))
     main = {"train": train.main, "eval": eval_app.main}[app]
-    code, err = run_main(monkeypatch, capsys, main, [f"motionnet-{app}", *args])
+    code, _, err = run_main(monkeypatch, capsys, main, [f"motionnet-{app}", *args])
     assert code == 2
     assert message in err
     assert err.startswith("error: ") and err.count("\n") == 1 and "Traceback" not in err
@@ -165,7 +158,7 @@ def test_an_unreachable_store_from_the_environment_is_named_before_a_sweep_start
 ):
     monkeypatch.setenv("MOTIONNET_HOME", str(tmp_path))
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://127.0.0.1:9")
-    code, err = run_main(monkeypatch, capsys, train.main, ["motionnet-train", "-m", "seed=1,2"])
+    code, _, err = run_main(monkeypatch, capsys, train.main, ["motionnet-train", "-m", "seed=1,2"])
     assert code == 2
     assert err.startswith("error: MLFLOW_TRACKING_URI='http://127.0.0.1:9' (environment) cannot")
     assert list(tmp_path.iterdir()) == []

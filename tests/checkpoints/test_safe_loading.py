@@ -55,14 +55,16 @@ def test_load_official_checkpoint_refuses_without_running_it(tmp_path):
     assert not marker.exists()
 
 
-def test_eval_app_refuses_without_running_it(tmp_path):
-    from tests.helpers import run_app
+def test_eval_app_refuses_without_running_it(monkeypatch, capsys, tmp_path):
+    from motionnet_pl import eval as eval_app
+    from tests.helpers import run_main
 
     marker = tmp_path / "ran.txt"
     path = _evil(tmp_path / "e.ckpt", marker)
-    proc = run_app("motionnet-eval", tmp_path, "experiment=smoke", f"ckpt_path={path}", "~logger")
-    assert proc.returncode != 0
-    assert "not a readable weights-only checkpoint" in proc.stderr
+    argv = ["motionnet-eval", "experiment=smoke", f"ckpt_path={path}", "~logger"]
+    code, _, err = run_main(monkeypatch, capsys, eval_app.main, argv, home=tmp_path / "home")
+    assert code == 2
+    assert "not a readable weights-only checkpoint" in err
     assert not marker.exists()
 
 

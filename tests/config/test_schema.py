@@ -66,12 +66,14 @@ def test_bad_values_are_refused_with_the_key_path(override, expected):
     assert expected in str(err.value)
 
 
-def test_the_train_app_refuses_at_start(tmp_path):
-    from tests.helpers import run_app
+def test_the_train_app_refuses_at_start(monkeypatch, capsys, tmp_path):
+    from motionnet_pl import train
+    from tests.helpers import run_main
 
-    proc = run_app("motionnet-train", tmp_path, "experiment=smoke", "data.num_frames=9", "~logger")
-    assert proc.returncode != 0
-    assert "data.num_frames=9: expected a value in 2..7" in proc.stderr
+    argv = ["motionnet-train", "experiment=smoke", "data.num_frames=9", "~logger"]
+    code, _, err = run_main(monkeypatch, capsys, train.main, argv, home=tmp_path)
+    assert code == 2
+    assert "data.num_frames=9: expected a value in 2..7" in err
     assert not (tmp_path / "data_cache").exists()  # refused before any data was written
 
 
@@ -109,19 +111,15 @@ def test_a_grid_that_does_not_fit_the_machine_is_refused_with_the_estimate(monke
         validate_config(compose_train("experiment=smoke", "data.pairs=true"))
 
 
-def test_a_millimetre_voxel_is_refused_at_start_in_one_line(tmp_path):
-    from tests.helpers import run_app
+def test_a_millimetre_voxel_is_refused_at_start_in_one_line(monkeypatch, capsys, tmp_path):
+    from motionnet_pl import train
+    from tests.helpers import run_main
 
-    proc = run_app(
-        "motionnet-train",
-        tmp_path,
-        "experiment=smoke",
-        "data.grid.voxel_size=[0.001,0.001,0.4]",
-        "~logger",
-    )
-    assert proc.returncode == 2, proc.stderr[-2000:]
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in proc.stderr
+    argv = ["motionnet-train", "experiment=smoke", "data.grid.voxel_size=[0.001,0.001,0.4]"]
+    code, _, err = run_main(monkeypatch, capsys, train.main, [*argv, "~logger"], home=tmp_path)
+    assert code == 2, err[-2000:]
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err
     assert lines[0].startswith("error: config data.grid.voxel_size=[0.001,0.001,0.4]: expected a")
     assert "16000 x 16000 x 13 cells" in lines[0] and "TB" in lines[0]
     assert not (tmp_path / "data_cache").exists()  # refused before any data was written

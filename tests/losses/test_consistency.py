@@ -274,7 +274,7 @@ def test_terms_are_vectorised_and_differentiable_on_a_batch():
 
 
 def test_spatial_under_bf16_autocast_gives_the_fp32_value():
-    """bf16 mixed precision (trainer=bf16) feeds bf16 offsets; the segment sums stay fp32."""
+    """bf16 mixed precision (speed=bf16) feeds bf16 offsets; the segment sums stay fp32."""
     disp = field()
     inst = torch.zeros(1, 4, 4, dtype=torch.long)
     inst[0, 0, 0] = inst[0, 0, 1] = 7

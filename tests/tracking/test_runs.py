@@ -26,6 +26,7 @@ from tests.helpers import BIN, compose_train, free_port, run_app
 def test_a_multirun_is_one_parent_with_two_tagged_children(sweep):
     home, client, parent, children = sweep
     assert parent.info.status == "FINISHED"
+    assert parent.data.tags["table"] == "none"  # as its children: a sweep outside the tables
     assert len(children) == 2
     assert {c.data.tags["mlflow.parentRunId"] for c in children} == {parent.info.run_id}
     from motionnet_pl.data.cache_index import load_cache

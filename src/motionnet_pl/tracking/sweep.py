@@ -14,6 +14,7 @@ from hydra.experimental.callback import Callback as HydraCallback
 from omegaconf import DictConfig, OmegaConf
 
 from motionnet_pl.tracking.runs import (
+    DEFAULT_TABLE,
     PARENT_RUN_ENV,
     PARENT_RUN_FILE,
     git_commit,
@@ -153,7 +154,7 @@ class MLflowSweepCallback(HydraCallback):
             tags={
                 "sweep": "parent",
                 "experiment": str(choices.get("experiment") or "none"),
-                "table": str(config.get("table") or "table1"),
+                "table": str(config.get("table") or DEFAULT_TABLE),  # as its children
                 "overrides": " ".join(str(o) for o in config.hydra.overrides.task),
                 "sweep_dir": str(sweep_dir),
                 "git_commit": git_commit(),

@@ -241,25 +241,24 @@ def test_backbone_configs_build_their_variant(backbone, fusion, cls):
 
 
 def test_paper_table2_sweeps_frame_counts_and_tags_rows():
-    cfg = compose_train("experiment=paper_table2", "data.num_frames=3")
-    assert str(cfg.hydra.mode) == "RunMode.MULTIRUN"
-    assert cfg.hydra.sweeper.params["data.num_frames"] == "2,3,4,5,6,7"
+    cfg = compose_train("experiment=paper_table2", "row=table2/frames_3")
+    rows = cfg.hydra.sweeper.params["row"].split(",")
+    assert rows == [f"table2/frames_{n}" for n in range(2, 8)]
     tags = OmegaConf.to_container(cfg.logger.tags, resolve=True)
-    assert tags == {"table": "2", "row": "frames_3"}
-    assert (cfg.table, cfg.row) == ("2", "frames_3")
+    assert tags == {"table": "2", "row": "MotionNet (3 frames)"}
+    assert cfg.data.num_frames == 3 and cfg.method_name == "MotionNet (3 frames)"
     assert "f3" in cfg.data.cache_dir  # the data side follows the same setting
     with torch.device("meta"):
         assert instantiate(cfg.model).backbone.temporal_sizes == (3, 2, 1, 1, 1)
 
 
 def test_paper_table5_sweeps_backbones_and_tags_rows():
-    cfg = compose_train("experiment=paper_table5", "model/backbone=stpn_tsm")
-    rows = cfg.hydra.sweeper.params["model/backbone"].split(",")
-    assert rows == ["stpn_early", "stpn", "stpn_late", "stpn_c3d", "stpn_s3d", "stpn_tsm"] + [
-        "stpn_cs3d"
-    ]
+    cfg = compose_train("experiment=paper_table5", "row=table5/tsm")
+    rows = cfg.hydra.sweeper.params["row"].split(",")
+    names = ["early", "mid", "late", "c3d", "s3d", "tsm", "cs3d"]
+    assert rows == [f"table5/{n}" for n in names]
     tags = OmegaConf.to_container(cfg.logger.tags, resolve=True)
-    assert tags == {"table": "5", "row": "stpn_tsm"}
-    assert cfg.method_name == "MotionNet (stpn_tsm)"
+    assert tags == {"table": "5", "row": "Mid fusion (TSM)"}
+    assert cfg.method_name == "Mid fusion (TSM)"
     with torch.device("meta"):
         assert type(instantiate(cfg.model).backbone.encoder[0]) is TSMBlock

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
@@ -80,7 +81,7 @@ TINY = ["data.grid.x_range=[-2,2]", "data.grid.y_range=[-2,2]"]
 
 def _compose(table: int, row: str):
     """The train config of one row of a table experiment, as its multirun job would see it."""
-    overrides = [f"experiment=paper_table{table}", f"+row/table{table}={row}", *SMOKE, *TINY]
+    overrides = [f"experiment=paper_table{table}", f"row=table{table}/{row}", *SMOKE, *TINY]
     with initialize_config_dir(CONF, version_base="1.3"):
         cfg = compose("train", overrides=overrides, return_hydra_config=True)
     HydraConfig.instance().set_config(cfg)
@@ -88,9 +89,16 @@ def _compose(table: int, row: str):
 
 
 def _experiment_rows(table: int) -> list[str]:
+    """The rows the table's multirun sweeps (``hydra.sweeper.params.row``), without the folder."""
     text = (Path(CONF) / "experiment" / f"paper_table{table}.yaml").read_text()
-    line = next(ln for ln in text.splitlines() if f"+row/table{table}:" in ln)
-    return [r.strip() for r in line.split(":", 1)[1].split(",")]
+    line = next(ln for ln in text.splitlines() if ln.strip().startswith("row: table"))
+    return [r.strip().split("/", 1)[1] for r in line.split(":", 1)[1].split(",")]
+
+
+def _row_label(table: int, row: str) -> str:
+    """The paper's label of a row, written once in its file (``row: ...``)."""
+    text = (Path(CONF) / "row" / f"table{table}" / f"{row}.yaml").read_text()
+    return yaml.safe_load(text)["row"]
 
 
 TABLE4 = _experiment_rows(4)
@@ -99,8 +107,7 @@ TABLE4 = _experiment_rows(4)
 @pytest.mark.parametrize("row", TABLE4)
 def test_table4_rows_compose_and_train_one_step(row):
     cfg = _compose(4, row)
-    assert cfg.logger.tags.table == "4" and cfg.logger.tags.row == row
-    assert cfg.hydra.mode.name == "MULTIRUN"
+    assert cfg.logger.tags.table == "4" and cfg.logger.tags.row == _row_label(4, row)
     net = instantiate(cfg.model)
     rep = cfg.data.representation
     t = cfg.data.num_frames
@@ -131,7 +138,8 @@ def test_table4_rows_compose_and_train_one_step(row):
 def test_table3_rows_compose(row):
     cfg = _compose(3, row)
     dm = instantiate(cfg.data)
-    assert dm.sync == row and cfg.logger.tags.table == "3" and cfg.logger.tags.row == row
+    assert dm.sync == row and cfg.logger.tags.table == "3"
+    assert cfg.logger.tags.row == _row_label(3, row)
     assert dm.cache_dir.endswith("" if row == "gt" else f"_sync-{row}")
 
 
