@@ -45,17 +45,7 @@ def test_train_app_records_an_mlflow_run_and_prints_the_table(home):
     )
 
 
-def test_eval_app_on_our_checkpoint_matches_the_train_test(home):
-    ckpts = sorted((home / "runs" / "train").glob("*/checkpoints/last.ckpt"))
-    assert ckpts, "train wrote no last.ckpt"
-    proc = run_app("motionnet-eval", home, "experiment=smoke", f"ckpt_path={ckpts[0]}")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    _, runs = mlflow_runs(home, "motionnet-smoke")
-    evaluated = [r for r in runs if r.data.tags.get("checkpoint_format") == "lightning"]
-    assert evaluated and "test/err_static_mean" in evaluated[-1].data.metrics
-
-
-def test_eval_app_reads_an_official_checkpoint(home, tmp_path):
+def test_eval_app_reads_an_official_checkpoint(home, tmp_path, monkeypatch, capsys):
     from motionnet_pl.checkpoints.official import (
         build_official_architecture,
         save_official_checkpoint,
@@ -63,11 +53,10 @@ def test_eval_app_reads_an_official_checkpoint(home, tmp_path):
 
     path = tmp_path / "official.pth"
     save_official_checkpoint(build_official_architecture(), path)
-    proc = run_app(
-        "motionnet-eval", home, "experiment=smoke", f"ckpt_path={path}", "baseline_static=false"
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "MotionNet" in proc.stdout
+    argv = ["motionnet-eval", "experiment=smoke", f"ckpt_path={path}", "baseline_static=false"]
+    code, out, err = run_main(monkeypatch, capsys, eval_app.main, argv, home=home)
+    assert code == 0, err[-3000:]
+    assert "MotionNet" in out
 
 
 @pytest.mark.parametrize(
@@ -109,7 +98,14 @@ def test_a_data_root_without_dataset_or_cache_is_refused(monkeypatch, capsys, tm
     assert "Traceback" not in err
 
 
-@pytest.mark.parametrize("experiment", EXPERIMENTS)
+@pytest.mark.parametrize(
+    "experiment",
+    # The paper tables' rows compose in tests/config/test_tables.py; one batch of each is slow.
+    [
+        e if e in ("default", "smoke") else pytest.param(e, marks=pytest.mark.slow)
+        for e in EXPERIMENTS
+    ],
+)
 def test_every_experiment_composes_and_runs_one_batch(home, experiment, tmp_path):
     """Each experiment file, on the shared smoke data, runs one train/val/test batch."""
     smoke_data = [
@@ -164,7 +160,7 @@ def test_an_unknown_test_checkpoint_is_refused_by_name():
         validate_config(compose_config("train", "test_checkpoint=first"))
 
 
-def test_train_false_tests_the_given_weights_in_a_new_run(home):
+def test_train_false_tests_the_given_weights_in_a_new_run(home, monkeypatch, capsys):
     """``train=false ckpt_path=X``: X's weights are tested (the metrics equal the training
     run's own test of X), as a new MLflow run tagged with X's run, which stays as it was."""
     client, runs = mlflow_runs(home, "motionnet-smoke")
@@ -172,8 +168,9 @@ def test_train_false_tests_the_given_weights_in_a_new_run(home):
     job = next((home / "runs" / "train").glob("*/checkpoints/last.ckpt")).parent
     (best,) = job.glob("epoch*.ckpt")  # smoke: one epoch, the checkpoint its test used
     before = client.get_run(trained.info.run_id).data
-    proc = run_app("motionnet-train", home, "experiment=smoke", "train=false", f"ckpt_path={best}")
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    argv = ["motionnet-train", "experiment=smoke", "train=false", f"ckpt_path={best}"]
+    code, _, err = run_main(monkeypatch, capsys, train_app.main, argv, home=home)
+    assert code == 0, err[-3000:]
     _, after = mlflow_runs(home, "motionnet-smoke")
     (new,) = [r for r in after if r.data.tags.get("source_run_id") == trained.info.run_id]
     assert new.info.run_id != trained.info.run_id and new.info.status == "FINISHED"
@@ -191,7 +188,7 @@ def test_train_false_tests_the_given_weights_in_a_new_run(home):
     assert carried["model"]["_target_"] == "motionnet_pl.models.motionnet.MotionNet"
 
 
-def test_eval_of_a_checkpoint_alone_rebuilds_its_run(home):
+def test_eval_of_a_checkpoint_alone_rebuilds_its_run(home, monkeypatch, capsys):
     """``motionnet-eval ckpt_path=X`` without ``experiment=smoke``: the smoke grid, world and
     model come from X; another grid on the command line is refused by name."""
     job = next((home / "runs" / "train").glob("*/checkpoints/last.ckpt")).parent
@@ -204,9 +201,10 @@ def test_eval_of_a_checkpoint_alone_rebuilds_its_run(home):
     (trained,) = [r for r in runs if "train/loss" in r.data.metrics]
     for key in ("test/err_static_mean", "test/oa", "test/mca"):
         assert run.data.metrics[key] == pytest.approx(trained.data.metrics[key], rel=1e-5), key
-    bad = run_app("motionnet-eval", home, f"ckpt_path={best}", "data.grid.x_range=[-16,16]")
-    assert bad.returncode == 2 and "trained with data.grid=" in bad.stderr
-    assert bad.stderr.strip().count("\n") == 0, bad.stderr
+    argv = ["motionnet-eval", f"ckpt_path={best}", "data.grid.x_range=[-16,16]"]
+    code, _, err = run_main(monkeypatch, capsys, eval_app.main, argv, home=home)
+    assert code == 2 and "trained with data.grid=" in err
+    assert err.strip().count("\n") == 0, err
 
 
 def test_a_jobs_user_error_exits_2_in_a_run_and_is_raised_on_in_a_multirun(capsys):
