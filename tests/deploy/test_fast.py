@@ -197,6 +197,7 @@ class _TinyNet(nn.Module):
         return MotionNetOutput(disp=disp, cls=self.cls(feat), state=self.state(feat))
 
 
+@pytest.mark.slow  # inductor compiles the full network
 def test_compiled_path_freezes_weights_into_fused_onednn_convs():
     """With inductor on a CPU the weights are frozen: the BatchNorm-folded conv runs as one
     oneDNN conv with its ReLU fused (``mkldnn::_convolution_pointwise``), and outputs stay

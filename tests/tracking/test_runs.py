@@ -20,7 +20,7 @@ import torch
 from motionnet_pl.tracking.model import PackedMotionNet
 from motionnet_pl.tracking.runs import DEFAULT_TABLE, git_commit, job_tags, row_name
 from motionnet_pl.tracking.store import TrackingError, check_tracking_uri
-from tests.helpers import BIN, compose_train, free_port, run_app
+from tests.helpers import BIN, compose_train, free_port, run_app, run_main
 
 
 def test_a_multirun_is_one_parent_with_two_tagged_children(sweep):
@@ -132,17 +132,20 @@ def test_a_paper_row_is_tagged_with_its_table_and_label_and_other_runs_by_their_
     )
 
 
-def test_an_unreachable_tracking_server_is_named_before_training(sweep):
+def test_an_unreachable_tracking_server_is_named_before_training(monkeypatch, capsys, tmp_path):
+    from motionnet_pl import train
+
     port = free_port()
     uri = f"http://127.0.0.1:{port}"
     with pytest.raises(TrackingError, match=f"127.0.0.1:{port}.*cannot be reached"):
         check_tracking_uri(uri, timeout=2.0)
-    home = sweep[0]
     start = time.monotonic()
-    proc = run_app("motionnet-train", home, "experiment=smoke", f"logger.tracking_uri={uri}")
-    assert proc.returncode == 2
-    assert f"127.0.0.1:{port}" in proc.stderr and "Traceback" not in proc.stderr
-    assert "Epoch" not in proc.stdout + proc.stderr  # no training started
+    argv = ["motionnet-train", "experiment=smoke", f"logger.tracking_uri={uri}"]
+    code, out, err = run_main(monkeypatch, capsys, train.main, argv, home=tmp_path)
+    assert code == 2
+    assert f"127.0.0.1:{port}" in err and "Traceback" not in err
+    assert "Epoch" not in out + err  # no training started
+    assert not (tmp_path / "data_cache").exists()
     assert time.monotonic() - start < 60
 
 

@@ -26,7 +26,7 @@ def built_cache(tmp_path_factory):
     from motionnet_pl.data.synth import generate_dataset
 
     root = tmp_path_factory.mktemp("world")
-    generate_dataset(root, num_scenes=3, seed=0, duration_s=3.5, progress=False)
+    generate_dataset(root, num_scenes=1, seed=0, duration_s=3.5, progress=False, splits=(1, 0, 0))
     out = root / "cache"
     grid = Grid(x_range=(-4.0, 4.0), y_range=(-4.0, 4.0))
     preprocess(root, out, grid=grid, num_frames=2, progress=False)
