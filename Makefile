@@ -13,11 +13,12 @@ install:
 	$(BIN)/python -m pip install $(PIP_FLAGS) -e ".[dev]"
 	$(BIN)/python -m pip install --no-deps --config-settings editable_mode=compat -e plugins
 
+# Two workers (pytest-xdist); the tests of the one trained smoke home share a worker.
 test:
-	$(BIN)/python -m pytest -m "not slow" -q
+	$(BIN)/python -m pytest -m "not slow" -q -n 2 --dist loadgroup
 
 test-slow:
-	$(BIN)/python -m pytest -m slow -q
+	$(BIN)/python -m pytest -m slow -q -n 2 --dist loadgroup
 
 lint:
 	$(BIN)/ruff check src tests plugins
