@@ -68,10 +68,9 @@ def first_job(overrides: list[str], swept: dict) -> list[str]:
 def check_hydra_app(app: str, args: list[str]) -> None:
     from omegaconf import OmegaConf
 
-    from motionnet_pl.apps import _compose_as_hydra
+    from motionnet_pl.apps import _compose_as_hydra, check_sweep
     from motionnet_pl.builders import validate_job_config
     from motionnet_pl.config.compose import compose_config
-    from motionnet_pl.tracking.sweep import check_sweep
 
     multirun = args[:1] in (["-m"], ["--multirun"])
     overrides = args[1:] if multirun else args
@@ -131,9 +130,9 @@ def readme_env(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "my_pkg", pkg)
     monkeypatch.setitem(sys.modules, "my_pkg.losses", mod)
     # Cluster commands name tracking servers that do not exist here: compose, do not connect.
-    import motionnet_pl.tracking.sweep
+    import motionnet_pl.apps
 
-    monkeypatch.setattr(motionnet_pl.tracking.sweep, "check_tracking_uri", lambda uri: None)
+    monkeypatch.setattr(motionnet_pl.apps, "check_tracking_uri", lambda uri: None)
     return tmp_path
 
 

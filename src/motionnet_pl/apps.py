@@ -19,13 +19,40 @@ from motionnet_pl.builders import validate_job_config
 from motionnet_pl.config.compose import CONF_DIR
 from motionnet_pl.config.resolvers import register_resolvers
 from motionnet_pl.errors import (
+    ConfigError,
     fail,
     hydra_error_types,
     in_multirun,
     one_line,
     user_error_types,
 )
-from motionnet_pl.tracking.sweep import check_sweep, fail_open_sweeps
+from motionnet_pl.tracking.store import check_tracking_uri
+from motionnet_pl.tracking.sweep import fail_open_sweeps, resolved_logger
+
+
+def check_sweep(config: DictConfig) -> None:
+    """Before the parent run is opened (``check_before_start``): the launcher
+    and sweeper import, the sweep's config (its values before the swept keys are set)
+    passes ``validate_job_config``, and its MLflow store can be reached."""
+    from hydra._internal.utils import _locate  # get_class, without its error log
+
+    choices = dict(config.hydra.runtime.choices)
+    for group in ("launcher", "sweeper"):
+        target = str(config.hydra[group].get("_target_", ""))
+        try:
+            cls = _locate(target)
+        except Exception as err:  # noqa: BLE001 - any import failure: name the plugin
+            cause = str(err.__cause__ or err).splitlines()[0]
+            raise ConfigError(
+                f"hydra/{group}={choices.get(f'hydra/{group}')}: cannot import {target} "
+                f"({cause}); install its Hydra plugin"
+            ) from None
+        if hasattr(cls, "check_config"):  # our Optuna sweeper: its search space
+            cls.check_config(config)
+    validate_job_config(config, require_values=False)
+    logger = resolved_logger(config)
+    if logger is not None:
+        check_tracking_uri(logger["tracking_uri"])  # the parent run's store answers
 
 
 def _compose_as_hydra(config_name: str, overrides: list[str]) -> Any:
@@ -51,7 +78,7 @@ def check_before_start(config_name: str, argv: list[str]) -> None:
     A run, and ``--cfg``/``-c`` (which prints the config without running the job), are
     validated as the job would be (``builders.validate_job_config``). A multirun (``-m``, or a
     config setting ``hydra.mode=MULTIRUN``) is checked before its MLflow parent run is opened
-    (``tracking.sweep.check_sweep``: launcher and sweeper import, the config's non-swept
+    (``check_sweep``: launcher and sweeper import, the config's non-swept
     values); Hydra's callbacks cannot stop a sweep themselves (it turns their errors into
     warnings).
     """

@@ -153,8 +153,8 @@ def test_a_launcher_that_cannot_launch_closes_the_sweeps_parent_run_failed(
 
 
 def test_a_launcher_without_its_plugin_is_refused_before_the_parent_run(no_cluster_env):
+    from motionnet_pl.apps import check_sweep
     from motionnet_pl.errors import ConfigError
-    from motionnet_pl.tracking.sweep import check_sweep
 
     cfg = compose_train("hydra/launcher=ray_cluster")
     with pytest.raises(ConfigError, match="hydra/launcher=ray_cluster: cannot import"):

@@ -24,7 +24,7 @@ from motionnet_pl.tracking.store import check_tracking_uri
 log = logging.getLogger(__name__)
 
 
-def _resolved_logger(config: DictConfig) -> dict[str, Any] | None:
+def resolved_logger(config: DictConfig) -> dict[str, Any] | None:
     """The job config's MLflow logger node, resolved (None when the sweep logs no MLflow)."""
     from hydra.core.hydra_config import HydraConfig
 
@@ -40,34 +40,6 @@ def _resolved_logger(config: DictConfig) -> dict[str, Any] | None:
     logger = OmegaConf.to_container(node, resolve=True)
     logger["tracking_uri"] = resolve_tracking_uri(logger.get("tracking_uri"))
     return logger
-
-
-def check_sweep(config: DictConfig) -> None:
-    """Before the parent run is opened (``apps.check_before_start``): the launcher
-    and sweeper import, the sweep's config (its values before the swept keys are set)
-    passes ``validate_job_config``, and its MLflow store can be reached."""
-    from hydra._internal.utils import _locate  # get_class, without its error log
-
-    from motionnet_pl.builders import validate_job_config
-    from motionnet_pl.errors import ConfigError
-
-    choices = dict(config.hydra.runtime.choices)
-    for group in ("launcher", "sweeper"):
-        target = str(config.hydra[group].get("_target_", ""))
-        try:
-            cls = _locate(target)
-        except Exception as err:  # noqa: BLE001 - any import failure: name the plugin
-            cause = str(err.__cause__ or err).splitlines()[0]
-            raise ConfigError(
-                f"hydra/{group}={choices.get(f'hydra/{group}')}: cannot import {target} "
-                f"({cause}); install its Hydra plugin"
-            ) from None
-        if hasattr(cls, "check_config"):  # our Optuna sweeper: its search space
-            cls.check_config(config)
-    validate_job_config(config, require_values=False)
-    logger = _resolved_logger(config)
-    if logger is not None:
-        check_tracking_uri(logger["tracking_uri"])  # the parent run's store answers
 
 
 # Parent runs of multiruns still open in this process: fail_open_sweeps closes them on an error.
@@ -133,7 +105,7 @@ class MLflowSweepCallback(HydraCallback):
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from mlflow.tracking import MlflowClient
 
-        logger = _resolved_logger(config)
+        logger = resolved_logger(config)
         if logger is None:
             return
         self.tracking_uri = logger["tracking_uri"]
