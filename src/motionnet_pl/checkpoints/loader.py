@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from motionnet_pl.errors import UserError
+from motionnet_pl.errors import ConfigError, UserError
 
 CONFIG_KEY = "motionnet_config"
 # The data settings a network depends on (the rest of ``data`` says where data lives).
@@ -227,8 +227,6 @@ def apply_checkpoint_config(cfg: Any, path: str | Path, overrides: list[str]) ->
     older checkpoints).
     """
     from omegaconf import OmegaConf
-
-    from motionnet_pl.errors import ConfigError
 
     obj = read_checkpoint(path)
     carried = obj.get(CONFIG_KEY) if isinstance(obj, dict) else None

@@ -6,6 +6,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from motionnet_pl.errors import ConfigError
 from motionnet_pl.tracking.store import resolve_tracking_uri
 
 # Settings of the MLflow logger that experiment and row files set on the logger node; without
@@ -21,8 +22,6 @@ def logger_nodes(logger_cfg: Any) -> dict[str, Any]:
     are themselves loggers are more loggers (``logger=many_loggers``). Any other entry of a
     node without ``_target_`` is refused, so a mistyped logger cannot turn logging off.
     """
-    from motionnet_pl.errors import ConfigError
-
     if not logger_cfg:
         return {}
     if not isinstance(logger_cfg, DictConfig | dict):
@@ -51,8 +50,6 @@ def logger_nodes(logger_cfg: Any) -> dict[str, Any]:
 def logger_class(path: str, node: Any) -> type:
     """The class a logger node builds, imported; a missing package is named."""
     from hydra.utils import get_class
-
-    from motionnet_pl.errors import ConfigError
 
     target = str(node.get("_target_", ""))
     try:
@@ -86,8 +83,6 @@ def check_logger_config(logger_cfg: Any) -> None:
 
 def _require_tensorboard(path: str) -> None:
     import importlib.util
-
-    from motionnet_pl.errors import ConfigError
 
     if not any(importlib.util.find_spec(m) for m in ("tensorboard", "tensorboardX")):
         raise ConfigError(

@@ -12,6 +12,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from motionnet_pl.config.tree import flatten
+from motionnet_pl.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -60,8 +61,6 @@ class ResumedRunLogger:
 def config_tags(tags: Any) -> dict[str, str]:
     """The top-level ``tags`` list as MLflow tags: ``name`` -> ``name=true``,
     ``name:value`` -> ``name=value``."""
-    from motionnet_pl.errors import ConfigError
-
     if tags is None:
         return {}
     if isinstance(tags, str) or not all(isinstance(t, str | int | float) for t in tags):
