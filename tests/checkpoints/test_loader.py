@@ -144,3 +144,19 @@ def test_eval_rebuilds_model_grid_and_world_from_the_checkpoint(tmp_path):
     # A file without a config (the authors' format, an older checkpoint) changes nothing.
     torch.save({"state_dict": {}}, path)
     assert not apply_checkpoint_config(compose_config("eval", f"ckpt_path={path}"), path, [])
+
+
+def test_an_empty_checkpoint_file_is_one_line_in_the_loader_and_the_eval_app(
+    monkeypatch, capsys, tmp_path
+):
+    from motionnet_pl import eval as eval_app
+    from motionnet_pl.checkpoints.loader import CheckpointError, load_network
+    from tests.helpers import run_main
+
+    empty = tmp_path / "empty.ckpt"
+    empty.write_bytes(b"")
+    with pytest.raises(CheckpointError, match=r"empty.ckpt: an empty file \(0 bytes\)"):
+        load_network(empty)
+    argv = ["motionnet-eval", "experiment=smoke", f"ckpt_path={empty}", "~logger"]
+    code, _, err = run_main(monkeypatch, capsys, eval_app.main, argv, home=tmp_path / "home")
+    assert code == 2 and "an empty file (0 bytes)" in err and "Traceback" not in err

@@ -42,12 +42,14 @@ class CheckpointError(UserError, ValueError):
 def _read(path: Path) -> Any:
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"{path}: an empty file (0 bytes), not a checkpoint")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - any unpickling refusal or corrupt zip
         raise CheckpointError(
             f"{path}: not a readable weights-only checkpoint ({type(err).__name__}: "
-            f"{str(err).splitlines()[0][:200]})"
+            f"{(str(err).splitlines() or [''])[0][:200]})"
         ) from None
 
 

@@ -39,14 +39,23 @@ def prepare_tracking_store(
     if db is None:
         return uri
     uri = sqlite_uri_with_timeout(uri)
+    from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
+    from sqlalchemy.exc import SQLAlchemyError
 
     from motionnet_pl.utils.locks import file_lock
 
     with file_lock(db.with_name(db.name + ".lock"), f"the MLflow store {db}"):
-        client = MlflowClient(tracking_uri=uri)
-        if experiment_name and client.get_experiment_by_name(experiment_name) is None:
-            client.create_experiment(experiment_name, artifact_location=artifact_location)
+        try:
+            client = MlflowClient(tracking_uri=uri)
+            if experiment_name and client.get_experiment_by_name(experiment_name) is None:
+                client.create_experiment(experiment_name, artifact_location=artifact_location)
+        except (SQLAlchemyError, MlflowException) as err:
+            cause = (str(getattr(err, "orig", None) or err).splitlines() or [""])[0][:200]
+            raise TrackingError(
+                f"{db}: not a usable MLflow SQLite store ({cause}); it is left as it is: "
+                "move it away or point logger.tracking_uri at another store"
+            ) from None
     return uri
 
 
