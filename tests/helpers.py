@@ -158,3 +158,20 @@ def random_bn_model(seed: int = 0) -> nn.Module:
             m.weight.data.uniform_(0.5, 1.5)
             m.bias.data.uniform_(-0.1, 0.1)
     return model.eval()
+
+
+class Payload:
+    """Unpickling this object calls ``exec``, which writes ``marker``."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (exec, (f"open({str(self.marker)!r}, 'w').write('ran')",))
+
+
+def evil_checkpoint(path: Path, marker: Path, official: bool = False) -> Path:
+    """A checkpoint whose unpickling (not weights-only) runs code that writes ``marker``."""
+    key = "model_state_dict" if official else "state_dict"
+    torch.save({key: {"w": torch.zeros(1)}, "extra": Payload(marker)}, path)
+    return path

@@ -13,24 +13,9 @@ from motionnet_pl.checkpoints.official import (
     OfficialCheckpointError,
     load_official_checkpoint,
 )
+from tests.helpers import evil_checkpoint as _evil
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-class Payload:
-    """Unpickling this object calls ``exec``, which writes ``marker``."""
-
-    def __init__(self, marker: Path) -> None:
-        self.marker = marker
-
-    def __reduce__(self):
-        return (exec, (f"open({str(self.marker)!r}, 'w').write('ran')",))
-
-
-def _evil(path: Path, marker: Path, official: bool = False) -> Path:
-    key = "model_state_dict" if official else "state_dict"
-    torch.save({key: {"w": torch.zeros(1)}, "extra": Payload(marker)}, path)
-    return path
 
 
 def test_the_payload_is_real(tmp_path):

@@ -37,3 +37,28 @@ def test_the_newest_checkpoint_of_another_job_is_not_resumed(tmp_path):
     assert find_last_checkpoint(tmp_path, key=theirs) == paths["b"]
     assert find_last_checkpoint(tmp_path, key=job_key("train", ["seed=3"])) is None
     assert find_last_checkpoint(tmp_path) == paths["b"]  # no key asked: the newest
+
+
+def test_a_checkpoint_to_resume_that_is_empty_or_pickled_is_refused_before_any_run(tmp_path):
+    import pytest
+    import torch
+    from omegaconf import OmegaConf
+
+    from motionnet_pl.checkpoints.loader import CheckpointError
+    from motionnet_pl.training.checkpointing import resolve_resume
+    from tests.helpers import evil_checkpoint
+
+    def cfg(path):
+        return OmegaConf.create({"ckpt_path": str(path), "paths": {"output_dir": str(tmp_path)}})
+
+    empty = tmp_path / "empty.ckpt"
+    empty.write_bytes(b"")
+    with pytest.raises(CheckpointError, match="an empty file"):
+        resolve_resume(cfg(empty))
+    marker = tmp_path / "ran.txt"
+    with pytest.raises(CheckpointError, match="not a readable weights-only checkpoint"):
+        resolve_resume(cfg(evil_checkpoint(tmp_path / "evil.ckpt", marker)))
+    assert not marker.exists()
+    good = tmp_path / "good.ckpt"
+    torch.save({"state_dict": {"w": torch.zeros(1)}}, good)
+    assert resolve_resume(cfg(good)) == (str(good), None)

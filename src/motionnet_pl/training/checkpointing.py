@@ -11,6 +11,8 @@ from typing import Any
 
 from lightning.pytorch.callbacks import ModelCheckpoint
 
+from motionnet_pl.checkpoints.loader import read_checkpoint
+
 log = logging.getLogger(__name__)
 
 
@@ -134,6 +136,7 @@ def resolve_resume(cfg: Any) -> tuple[str | None, str | None]:
         path = find_last_checkpoint(value)
         if path is None:
             raise FileNotFoundError(f"ckpt_path={value}: no such checkpoint file or folder")
+    read_checkpoint(path)  # empty, damaged or not weights-only: one line before any run opens
     id_file = path.parent / RUN_ID_FILE
     run_id = id_file.read_text().strip() if id_file.is_file() else None
     log.info("resuming from %s (MLflow run %s)", path, run_id or "new")
