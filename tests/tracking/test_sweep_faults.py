@@ -1,5 +1,6 @@
-"""A joblib multirun of 4 jobs on 2 workers shares one SQLite MLflow store; a failing job is
-recorded FAILED with its error while the others finish."""
+"""A joblib multirun of 4 jobs on 2 workers shares one SQLite MLflow store; a job whose config
+is refused opens no run (Hydra names it at the end, the sweep's parent run is FAILED) while the
+others finish."""
 
 from __future__ import annotations
 
@@ -31,14 +32,12 @@ def test_joblib_multirun_records_every_job(smoke_data, tmp_path):
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path}/runs/mlflow.db")
     exp = client.get_experiment_by_name(EXPERIMENT)
     runs = client.search_runs([exp.experiment_id])
-    # A sweep may record a parent run of its jobs: keep the jobs.
-    parents = {r.data.tags.get("mlflow.parentRunId") for r in runs}
-    runs = [r for r in runs if r.info.run_id not in parents]
-    assert len(runs) == 4
-    by_lr = {r.data.params.get("optim.optimizer.lr", "-1"): r for r in runs}
-    failed = [r for r in runs if r.info.status == "FAILED"]
-    assert len(failed) == 1
-    assert "optim.optimizer.lr=-1: expected a value > 0" in failed[0].data.tags["error"]
+    parent_ids = {r.data.tags.get("mlflow.parentRunId") for r in runs}
+    (parent,) = [r for r in runs if r.info.run_id in parent_ids]
+    assert parent.info.status == "FAILED"
+    runs = [r for r in runs if r.info.run_id not in parent_ids]
+    by_lr = {r.data.params["optim.optimizer.lr"]: r for r in runs}
+    assert sorted(by_lr) == ["0.001", "0.002", "0.004"]  # the refused job opened no run
     for lr in ("0.001", "0.002", "0.004"):
         run = by_lr[lr]
         assert run.info.status == "FINISHED"
