@@ -18,7 +18,7 @@ from motionnet_pl import eval as eval_app
 from motionnet_pl import train as train_app
 from motionnet_pl.config.compose import CONF_DIR
 from motionnet_pl.train import train
-from tests.helpers import mlflow_runs, run_app, run_main
+from tests.helpers import mlflow_runs, run_app, run_main, smoke_world_overrides
 
 EXPERIMENTS = sorted(p.stem for p in (Path(CONF_DIR) / "experiment").glob("*.yaml"))
 
@@ -108,17 +108,9 @@ def test_a_data_root_without_dataset_or_cache_is_refused(monkeypatch, capsys, tm
 )
 def test_every_experiment_composes_and_runs_one_batch(home, experiment, tmp_path):
     """Each experiment file, on the shared smoke data, runs one train/val/test batch."""
-    smoke_data = [
-        f"data.root={home}/data_cache/synthetic/world_v2_s0_n3",
-        "data.synthetic.num_scenes=3",
-        "data.synthetic.duration_s=3.5",
-        "data.grid.x_range=[-8.0,8.0]",
-        "data.grid.y_range=[-8.0,8.0]",
-        "metrics.border=2",
-    ]
     overrides = [
         f"experiment={experiment}",
-        *smoke_data,
+        *smoke_world_overrides(home),
         "trainer.fast_dev_run=1",
         "trainer.enable_progress_bar=false",
         "~logger",

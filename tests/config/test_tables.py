@@ -16,7 +16,7 @@ from motionnet_pl.builders import build_module
 from motionnet_pl.config.compose import CONF_DIR, compose_config
 from motionnet_pl.losses.base import LossTerm
 from motionnet_pl.train import train
-from tests.helpers import run_app
+from tests.helpers import run_app, smoke_world_overrides
 
 BASE = {"cls", "state", "motion"}
 ALL = BASE | {"spatial", "fg_temporal", "bg_temporal"}
@@ -346,18 +346,11 @@ def test_rows_with_all_terms_train_from_their_config(row):
     )
 
 
-# Slow: importing the session fixture `home` into this module builds the smoke home a second
-# time in a full run (pytest keeps one fixture cache per defining module).
-@pytest.mark.slow
-def test_all_terms_with_mgda_train_one_batch_on_the_smoke_data(home, tmp_path):  # noqa: F811
+@pytest.mark.slow  # one batch of every term with MGDA through the train task
+def test_all_terms_with_mgda_train_one_batch_on_the_smoke_data(home, tmp_path):
     overrides = [
-        f"data.root={home}/data_cache/synthetic/world_v2_s0_n3",
-        "data.synthetic.num_scenes=3",
-        "data.synthetic.duration_s=3.5",
-        "data.grid.x_range=[-8.0,8.0]",
-        "data.grid.y_range=[-8.0,8.0]",
+        *smoke_world_overrides(home),
         "data.batch_size=1",
-        "metrics.border=2",
         "trainer.fast_dev_run=1",
         "trainer.accelerator=cpu",
         "trainer.enable_progress_bar=false",
@@ -383,7 +376,7 @@ def test_all_terms_with_mgda_train_one_batch_on_the_smoke_data(home, tmp_path): 
 
 
 @pytest.mark.slow
-def test_table1_multirun_gives_one_tagged_mlflow_run_per_row(home):  # noqa: F811
+def test_table1_multirun_gives_one_tagged_mlflow_run_per_row(home):
     from tests.helpers import mlflow_runs
 
     proc = run_app(
@@ -391,13 +384,8 @@ def test_table1_multirun_gives_one_tagged_mlflow_run_per_row(home):  # noqa: F81
         home,
         "-m",
         "experiment=paper_table1",
-        f"data.root={home}/data_cache/synthetic/world_v2_s0_n3",
-        "data.synthetic.num_scenes=3",
-        "data.synthetic.duration_s=3.5",
-        "data.grid.x_range=[-8.0,8.0]",
-        "data.grid.y_range=[-8.0,8.0]",
+        *smoke_world_overrides(home),
         "data.batch_size=1",
-        "metrics.border=2",
         "trainer=cpu",
         "trainer.max_epochs=1",
         "+trainer.limit_train_batches=1",
