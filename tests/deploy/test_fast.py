@@ -18,7 +18,7 @@ from motionnet_pl.evaluation.metrics import MotionNetMetrics
 from motionnet_pl.models.blocks import ConvBnReLU2d
 from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.models.postprocess import suppress_jitter
-from tests.helpers import random_bev, random_bn_model  # noqa: E402
+from tests.helpers import random_bev, random_bn_model
 
 # bf16 tolerance on every output: 2 % of the largest eager magnitude of that output.
 BF16_REL_TOL = 0.02

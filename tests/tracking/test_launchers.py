@@ -6,7 +6,6 @@ installed here, its preset is a plain config) and check the fields a job would g
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +13,7 @@ from pathlib import Path
 import pytest
 from hydra.utils import instantiate
 
-from tests.helpers import compose_train
+from tests.helpers import app_env, compose_train
 
 BIN = Path(sys.executable).parent
 
@@ -81,8 +80,7 @@ def test_joblib_sweep_runs_two_jobs_into_one_tracking_store(tmp_path):
     # Two jobs creating the store and the experiment at once can race: the sweep owner does it.
     client.create_experiment("sweep", artifact_location=(tmp_path / "artifacts").as_uri())
 
-    env = {**os.environ, "MOTIONNET_HOME": str(tmp_path), "PYTHONUNBUFFERED": "1"}
-    env["OMP_NUM_THREADS"] = "1"
+    env = {**app_env(tmp_path), "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(
         [
             str(BIN / "motionnet-train"),

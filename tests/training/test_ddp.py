@@ -10,7 +10,6 @@ from __future__ import annotations
 import copy
 import json
 import math
-import os
 import socket
 import subprocess
 import sys
@@ -22,6 +21,7 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 
 from motionnet_pl.evaluation.metrics import MotionNetMetrics
+from tests.helpers import app_env
 
 WORLD = 2
 BIN = Path(sys.executable).parent
@@ -277,8 +277,7 @@ def test_train_app_under_ddp_logs_once_from_rank_zero(tmp_path):
     checkpoint folder, one table, and the val loss the two ranks agree on."""
     from mlflow.tracking import MlflowClient
 
-    env = {**os.environ, "MOTIONNET_HOME": str(tmp_path), "PYTHONUNBUFFERED": "1"}
-    env["OMP_NUM_THREADS"] = "1"
+    env = {**app_env(tmp_path), "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(
         [
             str(BIN / "motionnet-train"),
