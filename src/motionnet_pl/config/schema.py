@@ -173,12 +173,13 @@ class OptimSchema:
 class InferenceSchema:
     """``speed.inference``: ``compile_for_inference`` arguments used by the test loop."""
 
-    precision: str = _f(choices=("fp32", "bf16"))
+    precision: str = _f(choices=("fp32", "bf16", "int8"))
     backend: str | None
     channels_last: bool
     fold_bn: bool
     compile: bool
     frame_by_frame: bool
+    calibration_clips: int | None = _f(ge=1)  # int8: train clips the scales are observed on
 
 
 # Lightning's ``Trainer(precision=...)`` values (lightning.fabric.connector._PRECISION_INPUT).

@@ -12,6 +12,7 @@ import contextlib
 import copy
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -20,7 +21,7 @@ from motionnet_pl.models.layout import bev_channels_last, to_channels_last
 from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.models.postprocess import JitterSettings, suppress_jitter
 
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "int8")
 
 
 _CONV_BN = {nn.Conv2d: nn.BatchNorm2d, nn.Conv3d: nn.BatchNorm3d}
@@ -228,6 +229,26 @@ class FastPredictor:
         return f"FastPredictor({self.settings})"
 
 
+def _quantized(
+    module: nn.Module,
+    calibration: Any,
+    clips: int | None,
+    channels_last: bool,
+    shape: tuple[int, int, int, int] | None,
+) -> nn.Module:
+    """``deploy.quantize.quantize_int8`` of the prepared copy, its calibration clips in the
+    layout ``_Prepared`` will feed it."""
+    from motionnet_pl.deploy.quantize import CALIBRATION_CLIPS, quantize_int8
+
+    return quantize_int8(
+        module,
+        calibration,
+        shape,
+        limit=clips or CALIBRATION_CLIPS,
+        layout=bev_channels_last if channels_last else None,
+    )
+
+
 def compile_for_inference(
     model: nn.Module,
     precision: str = "fp32",
@@ -237,6 +258,9 @@ def compile_for_inference(
     compile: bool = True,
     device: str | torch.device | None = None,
     frame_by_frame: bool = False,
+    calibration: Any = None,
+    calibration_clips: int | None = None,
+    input_shape: tuple[int, int, int, int] | None = None,
 ) -> FastPredictor:
     """Prepare a copy of ``model`` (``bev [B, T, Z, H, W] -> MotionNetOutput``) for inference.
 
@@ -256,6 +280,18 @@ def compile_for_inference(
             shared host it is slower while the host is quiet and faster while other tenants
             contend for its caches (BENCHMARKS.md), so it is off by default: a dedicated
             deployment machine is the quiet case.
+        calibration: with ``precision="int8"``, the clips that calibrate the quantization
+            (``deploy.quantize.calibration_inputs``: a BEV tensor, or an iterable of tensors
+            or of batches with ``bev``, e.g. a train DataLoader of the model's cache).
+        calibration_clips: how many clips of ``calibration`` are observed (default
+            ``deploy.quantize.CALIBRATION_CLIPS``).
+        input_shape: ``(T, Z, H, W)`` the model takes (its grid and frames), when known: a
+            calibration clip of another shape is refused by name.
+
+    ``precision="int8"``: post-training static quantization (``deploy.quantize.quantize_int8``)
+    of the folded, re-laid copy; with ``compile`` its convolutions run as oneDNN int8 kernels.
+    A CPU without VNNI / AMX, a GPU, no calibration data or clips of another grid: one line
+    (``deploy.quantize.Int8Error``) naming what is missing and the precision to use.
 
     Tolerances (tests/test_inference.py): fp32 with every option within 1e-4 absolute of
     eager fp32 on the motion output; bf16 within a few 1e-2 on logits and motion of a
@@ -267,6 +303,10 @@ def compile_for_inference(
         param = next(model.parameters(), None)
         device = param.device if param is not None else torch.device("cpu")
     device = torch.device(device)
+    if precision == "int8":
+        from motionnet_pl.deploy.quantize import check_int8_available
+
+        check_int8_available(device)
     module = fold_batchnorm(model) if fold_bn else copy.deepcopy(model).eval()
     module = module.to(device)
     for p in module.parameters():
@@ -276,6 +316,8 @@ def compile_for_inference(
     for sub in module.modules():
         if hasattr(sub, "frame_by_frame"):
             sub.frame_by_frame = bool(frame_by_frame)
+    if precision == "int8":
+        module = _quantized(module, calibration, calibration_clips, channels_last, input_shape)
     settings = InferenceSettings(
         precision=precision,
         backend=backend if compile else None,

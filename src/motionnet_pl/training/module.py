@@ -45,7 +45,9 @@ class MotionNetModule(L.LightningModule):
         inference: test with the deployment path instead of the training forward:
             ``motionnet_pl.deploy.fast.compile_for_inference`` keyword arguments (``precision``,
             ``compile``, ...; ``speed.inference``), applied to the network at the start of each
-            test epoch. None (default): test with ``forward``.
+            test epoch. None (default): test with ``forward``. ``precision: int8`` calibrates
+            on the first ``calibration_clips`` clips of the datamodule's train split (its
+            grid the model's).
         mgda: an MGDA hook (``motionnet_pl.optim.MGDA``) or None. With it, the terms are
             grouped into tasks by their ``task`` attribute (default: their name) and the tasks
             balanced by the hook on the gradients w.r.t. the shared features, so ``net`` must
@@ -226,8 +228,24 @@ class MotionNetModule(L.LightningModule):
             from motionnet_pl.deploy.fast import compile_for_inference
 
             self.__dict__["_fast_predictor"] = compile_for_inference(
-                self.net, device=self.device, **self.inference_cfg
+                self.net, device=self.device, **self._inference_kwargs()
             )
+
+    def _inference_kwargs(self) -> dict[str, Any]:
+        """``inference`` with, for int8, the calibration clips (the train split of the
+        trainer's datamodule) and the input shape they must have."""
+        from motionnet_pl.deploy.quantize import CALIBRATION_CLIPS
+
+        kwargs = dict(self.inference_cfg or {})
+        datamodule = getattr(getattr(self, "_trainer", None), "datamodule", None)
+        if kwargs.get("precision") != "int8" or datamodule is None:
+            return kwargs
+        if kwargs.get("calibration") is None:
+            clips = kwargs.get("calibration_clips") or CALIBRATION_CLIPS
+            kwargs["calibration"] = datamodule.calibration_batches(clips)
+        grid = datamodule.grid
+        kwargs.setdefault("input_shape", (datamodule.num_frames, grid.Z, grid.H, grid.W))
+        return kwargs
 
     def test_step(self, batch: dict[str, Any], batch_idx: int) -> None:
         timed = batch["bev"].shape[0] == 1 and batch_idx >= self.speed_warmup

@@ -1,0 +1,112 @@
+"""int8 post-training quantization (motionnet_pl.deploy.quantize) and its route through
+``compile_for_inference(precision="int8")`` and the test loop (``speed.inference``)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from motionnet_pl.deploy import quantize
+from motionnet_pl.deploy.fast import compile_for_inference
+from tests.helpers import random_bev, random_bn_model
+
+int8_here = pytest.mark.skipif(
+    not quantize.int8_cpu_features(), reason="this CPU has no VNNI / AMX int8"
+)
+
+
+@pytest.mark.slow
+@int8_here
+def test_int8_outputs_close_to_eager_and_batch_free():
+    model = random_bn_model()
+    calibration = [random_bev(batch=1, size=16, seed=s) for s in range(2, 6)]
+    fast = compile_for_inference(
+        model, precision="int8", compile=False, calibration=calibration, input_shape=(5, 13, 16, 16)
+    )
+    bev = random_bev(batch=3, size=16, seed=1)  # another batch size than calibrated with
+    with torch.no_grad():
+        want = model(bev)
+    got = fast(bev)
+    for name in ("disp", "cls", "state"):
+        w, g = getattr(want, name), getattr(got, name)
+        assert g.dtype == torch.float32 and g.shape == w.shape
+        # One int8 step per layer: a few per cent of each output's range at most.
+        assert (g - w).abs().max().item() <= 0.03 * w.abs().max().item(), name
+    agree = (got.cls.argmax(1) == want.cls.argmax(1)).float().mean().item()
+    assert agree >= 0.99
+    assert model.training is False and any(  # the caller's model is left as it was
+        isinstance(m, torch.nn.BatchNorm2d) for m in model.modules()
+    )
+
+
+def test_int8_refuses_a_gpu_a_cpu_without_vnni_and_no_calibration(monkeypatch):
+    model = random_bn_model()
+    with pytest.raises(quantize.Int8Error, match="CPU path.*precision=bf16"):
+        compile_for_inference(model, precision="int8", device="meta", calibration=[])
+    monkeypatch.setattr(quantize, "int8_cpu_features", lambda: [])
+    with pytest.raises(quantize.Int8Error, match="AVX512-VNNI.*precision=bf16"):
+        compile_for_inference(model, precision="int8")
+
+
+def test_calibration_refuses_missing_empty_and_other_grid_by_name():
+    with pytest.raises(quantize.Int8Error, match="needs calibration data"):
+        quantize.calibration_inputs(None, (5, 13, 16, 16))
+    with pytest.raises(quantize.Int8Error, match="holds no clip"):
+        quantize.calibration_inputs([], (5, 13, 16, 16))
+    clips = [{"bev": random_bev(size=16), "clip_id": ["s1_c0"]},
+             {"bev": random_bev(size=32), "clip_id": ["scene-7_c3"]}]  # fmt: skip
+    with pytest.raises(quantize.Int8Error, match=r"clip scene-7_c3: 5 frames of 13 x 32 x 32"):
+        quantize.calibration_inputs(clips, (5, 13, 16, 16))
+    got = quantize.calibration_inputs([random_bev(size=16)[0]] * 5, (5, 13, 16, 16), limit=3)
+    assert [t.shape for t in got] == [torch.Size([1, 5, 13, 16, 16])] * 3  # [T,Z,H,W] batched
+
+
+@int8_here
+@pytest.mark.xdist_group("smoke_home")
+def test_int8_test_loop_metrics_within_one_percent_of_fp32(home, monkeypatch):
+    """The smoke model on its test split through the Lightning test loop: int8 (calibrated on
+    the train split, ``speed.inference``) against the training forward, every metric."""
+    import lightning as L
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf, open_dict
+
+    from motionnet_pl.builders import build_module
+    from motionnet_pl.checkpoints.loader import load_weights
+    from motionnet_pl.config.compose import compose_config
+
+    monkeypatch.setenv("MOTIONNET_HOME", str(home))
+    ckpt = sorted(home.glob("runs/train/*/checkpoints/last.ckpt"))[0]
+    cfg = compose_config("eval", "experiment=smoke", f"ckpt_path={ckpt}")
+    results, modules = {}, {}
+    for name, inference in (("fp32", None), ("int8", {"precision": "int8", "compile": False})):
+        with open_dict(cfg):
+            cfg.speed.inference = OmegaConf.create(inference) if inference else None
+        module = build_module(cfg)
+        load_weights(module, ckpt)
+        trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                            enable_progress_bar=False, enable_model_summary=False)  # fmt: skip
+        datamodule = instantiate(cfg.data)
+        trainer.test(module, datamodule=datamodule, verbose=False)
+        results[name] = dict(module.test_results)
+        modules[name] = module
+    compared = 0
+    for key, value in results["fp32"].items():
+        if key == "s_per_clip" or not math.isfinite(value) or value == 0:
+            continue
+        compared += 1
+        assert abs(results["int8"][key] - value) <= 0.01 * abs(value), (key, value)
+    assert compared >= 10
+    # The per-cell class argmax on the non-empty cells of every test clip.
+    int8 = modules["int8"].__dict__["_fast_predictor"]
+    fp32 = modules["fp32"].net.eval()  # the test loop hands the module back in train mode
+    same = cells = 0
+    with torch.no_grad():
+        for batch in datamodule.test_dataloader():
+            want = fp32(batch["bev"]).cls.argmax(1)
+            got = int8(batch["bev"]).cls.argmax(1)
+            mask = batch["non_empty"].bool()
+            same += int((want == got)[mask].sum())
+            cells += int(mask.sum())
+    assert cells > 0 and same >= 0.99 * cells, (same, cells)
