@@ -19,11 +19,17 @@ int8_here = pytest.mark.skipif(
 
 @pytest.mark.slow
 @int8_here
-def test_int8_outputs_close_to_eager_and_batch_free():
+@pytest.mark.parametrize("backend", ["openvino", "pt2e"])
+def test_int8_outputs_close_to_eager_and_batch_free(backend):
     model = random_bn_model()
     calibration = [random_bev(batch=1, size=16, seed=s) for s in range(2, 6)]
     fast = compile_for_inference(
-        model, precision="int8", compile=False, calibration=calibration, input_shape=(5, 13, 16, 16)
+        model,
+        precision="int8",
+        compile=backend == "pt2e",
+        calibration=calibration,
+        input_shape=(5, 13, 16, 16),
+        int8_backend=backend,
     )
     bev = random_bev(batch=3, size=16, seed=1)  # another batch size than calibrated with
     with torch.no_grad():
@@ -45,6 +51,8 @@ def test_int8_refuses_a_gpu_a_cpu_without_vnni_and_no_calibration(monkeypatch):
     model = random_bn_model()
     with pytest.raises(quantize.Int8Error, match="CPU path.*precision=bf16"):
         compile_for_inference(model, precision="int8", device="meta", calibration=[])
+    with pytest.raises(quantize.Int8Error, match="backend 'tensorrt': expected one of"):
+        compile_for_inference(model, precision="int8", int8_backend="tensorrt")
     monkeypatch.setattr(quantize, "int8_cpu_features", lambda: [])
     with pytest.raises(quantize.Int8Error, match="AVX512-VNNI.*precision=bf16"):
         compile_for_inference(model, precision="int8")
@@ -80,7 +88,10 @@ def test_int8_test_loop_metrics_within_one_percent_of_fp32(home, monkeypatch):
     ckpt = sorted(home.glob("runs/train/*/checkpoints/last.ckpt"))[0]
     cfg = compose_config("eval", "experiment=smoke", f"ckpt_path={ckpt}")
     results, modules = {}, {}
-    for name, inference in (("fp32", None), ("int8", {"precision": "int8", "compile": False})):
+    for name, inference in (
+        ("fp32", None),
+        ("int8", {"precision": "int8", "calibration_clips": 4}),
+    ):
         with open_dict(cfg):
             cfg.speed.inference = OmegaConf.create(inference) if inference else None
         module = build_module(cfg)

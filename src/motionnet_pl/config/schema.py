@@ -180,6 +180,7 @@ class InferenceSchema:
     compile: bool
     frame_by_frame: bool
     calibration_clips: int | None = _f(ge=1)  # int8: train clips the scales are observed on
+    int8_backend: str = _f(choices=("openvino", "pt2e"))
 
 
 # Lightning's ``Trainer(precision=...)`` values (lightning.fabric.connector._PRECISION_INPUT).

@@ -235,6 +235,7 @@ def _quantized(
     clips: int | None,
     channels_last: bool,
     shape: tuple[int, int, int, int] | None,
+    backend: str,
 ) -> nn.Module:
     """``deploy.quantize.quantize_int8`` of the prepared copy, its calibration clips in the
     layout ``_Prepared`` will feed it."""
@@ -246,6 +247,7 @@ def _quantized(
         shape,
         limit=clips or CALIBRATION_CLIPS,
         layout=bev_channels_last if channels_last else None,
+        backend=backend,
     )
 
 
@@ -261,6 +263,7 @@ def compile_for_inference(
     calibration: Any = None,
     calibration_clips: int | None = None,
     input_shape: tuple[int, int, int, int] | None = None,
+    int8_backend: str = "openvino",
 ) -> FastPredictor:
     """Prepare a copy of ``model`` (``bev [B, T, Z, H, W] -> MotionNetOutput``) for inference.
 
@@ -287,6 +290,9 @@ def compile_for_inference(
             ``deploy.quantize.CALIBRATION_CLIPS``).
         input_shape: ``(T, Z, H, W)`` the model takes (its grid and frames), when known: a
             calibration clip of another shape is refused by name.
+        int8_backend: ``"openvino"`` (OpenVINO + NNCF; runs outside PyTorch, so ``compile``
+            and ``channels_last`` do not apply to it) or ``"pt2e"`` (torchao's PT2E flow,
+            lowered to oneDNN int8 kernels by ``compile``).
 
     ``precision="int8"``: post-training static quantization (``deploy.quantize.quantize_int8``)
     of the folded, re-laid copy; with ``compile`` its convolutions run as oneDNN int8 kernels.
@@ -306,7 +312,9 @@ def compile_for_inference(
     if precision == "int8":
         from motionnet_pl.deploy.quantize import check_int8_available
 
-        check_int8_available(device)
+        check_int8_available(device, int8_backend)
+        if int8_backend == "openvino":
+            compile = channels_last = False  # OpenVINO compiles its own graph
     module = fold_batchnorm(model) if fold_bn else copy.deepcopy(model).eval()
     module = module.to(device)
     for p in module.parameters():
@@ -317,10 +325,13 @@ def compile_for_inference(
         if hasattr(sub, "frame_by_frame"):
             sub.frame_by_frame = bool(frame_by_frame)
     if precision == "int8":
-        module = _quantized(module, calibration, calibration_clips, channels_last, input_shape)
+        module = _quantized(
+            module, calibration, calibration_clips, channels_last, input_shape, int8_backend
+        )
     settings = InferenceSettings(
         precision=precision,
-        backend=backend if compile else None,
+        backend=("openvino" if precision == "int8" and int8_backend == "openvino" else None)
+        or (backend if compile else None),
         channels_last=channels_last,
         fold_bn=fold_bn,
         compile=compile,

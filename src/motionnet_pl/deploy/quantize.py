@@ -1,14 +1,18 @@
-"""int8 inference: post-training static quantization through PyTorch 2 export (PT2E) with the x86
-inductor quantizer of torchao, calibrated on training clips.
+"""int8 inference: post-training static quantization calibrated on training clips, through
+OpenVINO with NNCF (``backend="openvino"``, the default: the faster on this project's CPUs,
+BENCHMARKS.md) or through PyTorch 2 export (PT2E) with torchao's x86 inductor quantizer
+(``backend="pt2e"``).
 
-``quantize_int8(net, calibration)`` returns an ``Int8Network``: the exported graph with its
-convolutions' weights (per output channel) and activations (per tensor) quantized to int8 and
-their scales observed on the calibration clips; BatchNorm folded, what the quantizer does not
-annotate (3-D convolutions of the temporal blocks, the heads' last layers where they are not
-followed by a quantized consumer) stays fp32. Compiled with inductor and freezing
-(``compile_for_inference(precision="int8")``), the quantize / dequantize pairs around each
-convolution are lowered to oneDNN's int8 kernels (VNNI / AMX on x86); uncompiled, the same graph
-runs as its fp32 reference (each quantized tensor rounded to its int8 grid), slowly.
+Both quantize the convolutions' weights (per output channel) and activations (per tensor) to
+int8 with scales observed on the calibration clips, BatchNorm folded; what a quantizer does not
+cover stays in float.
+
+- ``openvino``: the network is converted (``openvino.convert_model``), quantized by
+  ``nncf.quantize`` and compiled for the CPU (oneDNN int8 kernels on VNNI / AMX); it runs
+  outside PyTorch, with as many threads as ``torch.get_num_threads()``.
+- ``pt2e``: the exported graph with quantize / dequantize pairs; compiled with inductor and
+  freezing (``compile_for_inference(precision="int8", int8_backend="pt2e")``) they are lowered to
+  oneDNN's int8 kernels; uncompiled, the same graph runs as its fp32 reference.
 """
 
 from __future__ import annotations
@@ -25,6 +29,9 @@ from motionnet_pl.errors import UserError
 from motionnet_pl.models.output import MotionNetOutput
 
 CALIBRATION_CLIPS = 16  # clips observed by default (the scales settle within a few)
+
+BACKENDS = ("openvino", "pt2e")
+_LIBRARIES = {"openvino": ("openvino", "nncf"), "pt2e": ("torchao.quantization.pt2e",)}
 
 
 class Int8Error(UserError, ValueError):
@@ -44,9 +51,11 @@ def int8_cpu_features() -> list[str]:
     return found
 
 
-def check_int8_available(device: torch.device | str = "cpu") -> None:
-    """Raise ``Int8Error`` naming what is missing (a CPU device, VNNI / AMX, torchao) and
-    which precision to use instead."""
+def check_int8_available(device: torch.device | str = "cpu", backend: str = "openvino") -> None:
+    """Raise ``Int8Error`` naming what is missing (a CPU device, VNNI / AMX, the backend's
+    library) and which precision to use instead."""
+    if backend not in BACKENDS:
+        raise Int8Error(f"int8 backend {backend!r}: expected one of {', '.join(BACKENDS)}")
     device = torch.device(device)
     if device.type != "cpu":
         raise Int8Error(
@@ -59,13 +68,19 @@ def check_int8_available(device: torch.device | str = "cpu") -> None:
             "none: int8 would be slower than float here); use precision=bf16 where the CPU has "
             "AVX512-BF16 or AMX, else precision=fp32"
         )
-    try:
-        import torchao.quantization.pt2e  # noqa: F401
-    except ImportError:
-        raise Int8Error(
-            "precision=int8 needs torchao (PyTorch's quantization library): "
-            "pip install 'motionnet-pl[int8]' (or pip install torchao); else use precision=bf16"
-        ) from None
+    import importlib.util
+
+    for module in _LIBRARIES[backend]:
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except ImportError:  # a dotted name whose parent is missing
+            found = False
+        if not found:
+            package = module.split(".")[0]
+            raise Int8Error(
+                f"precision=int8 with backend {backend} needs {package}: pip install "
+                f"'motionnet-pl[int8]' (or pip install {package}); else use precision=bf16"
+            )
 
 
 # ------------------------------------------------------------------------------ calibration
@@ -141,7 +156,7 @@ class _Tupled(nn.Module):
 
 
 class Int8Network(nn.Module):
-    """``bev [B, T, Z, H, W] -> MotionNetOutput``: the quantized graph of a network.
+    """``bev [B, T, Z, H, W] -> MotionNetOutput``: the PT2E-quantized graph of a network.
 
     ``graph``: the converted PT2E graph module (``bev -> (disp, cls, state)``); ``relative``:
     whether the network's ``disp`` are per-step offsets (its ``MotionNetOutput.relative``).
@@ -165,44 +180,95 @@ def _quiet() -> Iterator[None]:
         yield
 
 
+class OpenVINONetwork(nn.Module):
+    """``bev [B, T, Z, H, W] -> MotionNetOutput``: a network compiled by OpenVINO (its input
+    made contiguous float32 and handed over as numpy; outputs back as torch tensors).
+
+    ``compiled``: the ``openvino.CompiledModel`` (``bev -> (disp, cls, state)``), ``relative``
+    as for ``Int8Network``. Not traceable by ``torch.compile``: run it eagerly.
+    """
+
+    def __init__(self, compiled: Any, relative: bool) -> None:
+        super().__init__()
+        self.compiled = compiled
+        self.relative = relative
+
+    def forward(self, bev: torch.Tensor) -> MotionNetOutput:
+        x = bev.detach().to("cpu", torch.float32).contiguous().numpy()
+        out = self.compiled(x)
+        disp, cls, state = (torch.from_numpy(out[i]) for i in range(3))
+        return MotionNetOutput(disp=disp, cls=cls, state=state, relative=self.relative)
+
+
 def quantize_int8(
     net: nn.Module,
     calibration: Iterable[Any] | torch.Tensor,
     shape: tuple[int, int, int, int] | None = None,
     limit: int = CALIBRATION_CLIPS,
     layout: Callable[[torch.Tensor], torch.Tensor] | None = None,
-) -> Int8Network:
-    """The int8 (PT2E, x86 inductor quantizer) version of ``net`` (eval mode, BatchNorm folded
-    or not), calibrated on up to ``limit`` clips of ``calibration`` (``calibration_inputs``;
-    ``shape`` the ``(T, Z, H, W)`` the clips must have). ``net`` is left unchanged.
+    backend: str = "openvino",
+) -> nn.Module:
+    """The int8 version of ``net`` (eval mode, BatchNorm folded or not), calibrated on up to
+    ``limit`` clips of ``calibration`` (``calibration_inputs``; ``shape`` the ``(T, Z, H, W)``
+    the clips must have): an ``OpenVINONetwork`` (``backend="openvino"``) or an
+    ``Int8Network`` (``"pt2e"``). ``net`` is left unchanged.
 
-    ``layout``: the memory layout the caller will feed (``models.layout.bev_channels_last``
+    ``layout`` (pt2e): the memory layout the caller will feed (``models.layout.bev_channels_last``
     when the prepared copy is channels-last), applied to every calibration clip and to the
-    export's example (the first clip, twice, so the batch size stays free).
+    export's example (the first clip, twice, so the batch size stays free). OpenVINO takes
+    contiguous input whatever the caller's layout.
     """
-    check_int8_available("cpu")
-    layout = layout or (lambda bev: bev)
-    inputs = [layout(bev) for bev in calibration_inputs(calibration, shape, limit)]
+    check_int8_available("cpu", backend)
+    inputs = calibration_inputs(calibration, shape, limit)
+    net = net.eval()
+    with torch.no_grad():
+        relative = bool(net(inputs[0][:1]).relative)
+    if backend == "openvino":
+        return OpenVINONetwork(_openvino_int8(net, inputs), relative)
+    return Int8Network(_pt2e_int8(net, inputs, layout or (lambda bev: bev)), relative)
+
+
+def _openvino_int8(net: nn.Module, inputs: list[torch.Tensor]) -> Any:
+    """``nncf.quantize`` of the converted network, compiled for the CPU for latency."""
+    with _quiet():
+        import nncf
+        import openvino as ov
+
+        nncf.set_log_level(40)  # errors only: its progress bars would flood the app's output
+        example = torch.cat([inputs[0][:1]] * 2).contiguous()
+        with torch.no_grad():
+            model = ov.convert_model(
+                _Tupled(net),
+                example_input=example,
+                input=[(-1, *example.shape[1:])],  # batch size free
+            )
+        data = [bev.contiguous().numpy() for bev in inputs]
+        quantized = nncf.quantize(model, nncf.Dataset(data), subset_size=len(data))
+        config = {
+            "PERFORMANCE_HINT": "LATENCY",
+            "INFERENCE_NUM_THREADS": max(1, torch.get_num_threads()),
+        }
+        return ov.Core().compile_model(quantized, "CPU", config)
+
+
+def _pt2e_int8(
+    net: nn.Module, inputs: list[torch.Tensor], layout: Callable[[torch.Tensor], torch.Tensor]
+) -> nn.Module:
+    """The PT2E flow: export (batch left free), prepare with the x86 inductor quantizer,
+    observe the calibration clips, convert."""
     with _quiet():
         import torchao.quantization.pt2e.quantizer.x86_inductor_quantizer as x86q
         from torchao.quantization.pt2e.quantize_pt2e import convert_pt2e, prepare_pt2e
 
-        net = net.eval()
         with torch.no_grad():
-            relative = bool(net(inputs[0][:1]).relative)
             # Traced at batch 2: an example of batch 1 would pin the batch size to 1.
             example = layout(torch.cat([inputs[0][:1]] * 2))
-            # Batch size left free: the test loop and the streaming predictor give 1, a
-            # benchmark or a cache reader more.
             exported = torch.export.export(
-                _Tupled(net),
-                (example,),
-                dynamic_shapes=({0: torch.export.Dim.AUTO},),
+                _Tupled(net), (example,), dynamic_shapes=({0: torch.export.Dim.AUTO},)
             ).module()
             quantizer = x86q.X86InductorQuantizer()
             quantizer.set_global(x86q.get_default_x86_inductor_quantization_config())
             prepared = prepare_pt2e(exported, quantizer)
             for bev in inputs:
-                prepared(bev)
-            graph = convert_pt2e(prepared)
-    return Int8Network(graph, relative)
+                prepared(layout(bev))
+            return convert_pt2e(prepared)
