@@ -28,10 +28,11 @@ format:
 	$(BIN)/ruff format src tests plugins
 	$(BIN)/ruff check --fix src tests plugins
 
-# Both scripts replace their own marked region of BENCHMARKS.md; notes outside stay.
+# Each script replaces its own marked region of BENCHMARKS.md; notes outside stay.
 bench:
 	$(BIN)/python scripts/bench.py --merge BENCHMARKS.md
 	$(BIN)/python scripts/bench_perf.py --merge BENCHMARKS.md
+	$(BIN)/python scripts/bench_deploy.py --merge BENCHMARKS.md
 
 .PHONY: bench-perf
 bench-perf:

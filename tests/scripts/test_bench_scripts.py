@@ -64,3 +64,30 @@ def test_bench_perf_quick_writes_every_section(tmp_path):
     assert re.search(r"\| eager fp32 \| [0-9.]+ \| 1\.00x \|", body)
     if not torch.cuda.is_available():
         assert "No CUDA device in this run" in body
+
+
+@pytest.mark.slow
+def test_bench_deploy_quick_writes_every_section(tmp_path):
+    out = tmp_path / "BENCHMARKS.md"
+    out.write_text(HAND)
+    run_script("bench_deploy.py", "--quick", "--merge", str(out), timeout=1800)
+    text = out.read_text()
+    assert text.startswith(HAND)
+    body = region(text, "bench_deploy.py")
+    for heading in ("### Inference", "### Sparse stem", "### Training step"):
+        assert heading in body, heading
+    assert re.search(r"\| eager fp32 \| [0-9.]+ \| 1\.00x \|", body)
+    # The scatter stem equals the dense convolution on a binary input.
+    diff = re.search(r"differs from the dense convolution by at most ([0-9.e+-]+)\.", body)
+    assert diff and float(diff.group(1)) < 1e-4
+
+
+@pytest.mark.slow
+def test_bench_gpu_without_cuda_says_so_in_its_region(tmp_path):
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA device is present: the slow GPU run measures it")
+    out = tmp_path / "BENCHMARKS.md"
+    out.write_text(HAND)
+    run_script("bench_gpu.py", "--quick", "--merge", str(out), timeout=300)
+    body = region(out.read_text(), "bench_gpu.py")
+    assert "no CUDA device in this run" in body

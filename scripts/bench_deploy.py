@@ -1,0 +1,517 @@
+"""Deployment and training-shape benchmarks (issue 19), written as Markdown.
+
+``make bench`` replaces this script's region of BENCHMARKS.md (``--merge BENCHMARKS.md``).
+Sections (``--sections``, all by default):
+
+- ``int8``: full 1 x 5 x 13 x 256 x 256 input, batch 1: eager fp32, the bf16 fast path and int8
+  through both backends of ``deploy.quantize`` (OpenVINO + NNCF, PT2E + inductor), round-robin
+  in one process, ratios to eager fp32; the largest difference to eager on each output and the
+  class argmax agreement on the occupied cells (random weights, random occupancy).
+- ``accuracy``: ``make train``'s checkpoint on the synthetic test split through the Lightning
+  test loop: the training forward against the bf16 fast path and int8 (calibrated on the train
+  split), every metric and the per-cell class argmax on the non-empty cells.
+- ``sparse``: the stem's first convolution (the only layer that sees the binary occupancy)
+  dense against a scatter over the occupied voxels, equal outputs, and its share of the whole
+  network's time.
+- ``streaming``: ``StreamingPredictor`` on the bf16 fast path and on int8, each over at least
+  300 consecutive sweeps of one synthetic scene in a fresh process: the distribution of the
+  end-to-end latency per sweep and of the network stage.
+- ``train``: one training step with pairs as one 2B batch (``MotionNetModule.training_step``),
+  all loss terms: eager fp32 against ``speed=fast``, round-robin; the fast path at 8 pairs with
+  its peak memory (fresh process); the DataLoader's pair batches per second beside it.
+
+``--quick`` shrinks every size for a smoke check of the script itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import functools
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from bench_perf import (  # noqa: E402
+    ALL,
+    EAGER,
+    LOADER_CACHE,
+    OCCUPANCY,
+    WORLD,
+    build_net,
+    latest_checkpoint,
+    load_text,
+    log,
+    loss_terms,
+    median_ms,
+    random_batch,
+    random_bev,
+    round_robin,
+    table,
+    to_device,
+    vm_hwm_mib,
+)
+
+from motionnet_pl.data.grid import Grid  # noqa: E402
+from motionnet_pl.deploy.fast import compile_for_inference  # noqa: E402
+
+SECTIONS = ("int8", "accuracy", "sparse", "streaming", "train")
+INT8_OV = {**EAGER, "precision": "int8", "int8_backend": "openvino"}
+INT8_PT2E = {**ALL, "precision": "int8", "int8_backend": "pt2e"}
+CONFIGS: dict[str, dict] = {
+    "eager fp32": EAGER,
+    "fast bf16 (fold + CL + compile + bf16)": ALL,
+    "int8, OpenVINO + NNCF": INT8_OV,
+    "int8, PT2E + inductor (torchao)": INT8_PT2E,
+}
+FASTEST = "int8, OpenVINO + NNCF"
+
+
+def percentiles(values: list[float]) -> dict[str, float]:
+    """Median, p90, p99 and max of ``values`` (seconds) in ms."""
+    ordered = sorted(values)
+
+    def at(q: float) -> float:
+        return 1000 * ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+
+    return {"median": at(0.5), "p90": at(0.9), "p99": at(0.99), "max": 1000 * ordered[-1]}
+
+
+def calibration(size: int, clips: int = 8) -> list[torch.Tensor]:
+    return [random_bev(1, size, seed=100 + i) for i in range(clips)]
+
+
+# --------------------------------------------------------------------------------- sections
+def measure_int8(size: int, rounds: int) -> dict:
+    net = build_net()
+    bev = random_bev(1, size)
+    with torch.inference_mode():
+        ref = net(bev)
+    occupied = bev[0, -1].amax(0).bool()
+    fns, prepare_s, diffs, agree = {}, {}, {}, {}
+    for name, cfg in CONFIGS.items():
+        log(f"int8: preparing {name}")
+        t0 = time.perf_counter()
+        extra = {"calibration": calibration(size)} if cfg["precision"] == "int8" else {}
+        fast = compile_for_inference(net, **cfg, **extra)
+        out = fast(bev)
+        fast(bev)
+        prepare_s[name] = time.perf_counter() - t0
+        diffs[name] = [float((getattr(out, k) - getattr(ref, k)).abs().max()) for k in
+                       ("disp", "cls", "state")]  # fmt: skip
+        same = out.cls.argmax(1)[0] == ref.cls.argmax(1)[0]
+        agree[name] = float(same[occupied].float().mean())
+        fns[name] = lambda fast=fast: fast(bev)
+    log("int8: timing")
+    times = round_robin(fns, rounds, "cpu")
+    return {"size": size, "times": times, "prepare_s": prepare_s, "diffs": diffs, "agree": agree}
+
+
+ACCURACY: dict[str, dict | None] = {
+    "eager fp32 (training forward)": None,
+    "fast bf16": {"precision": "bf16"},
+    "int8, OpenVINO + NNCF": {"precision": "int8", "int8_backend": "openvino"},
+    "int8, PT2E + inductor": {"precision": "int8", "int8_backend": "pt2e"},
+}
+
+
+def measure_accuracy(ckpt: Path | None) -> dict | None:
+    """Every test metric of ``make train``'s checkpoint on the synthetic test split, and the
+    class argmax agreement with the training forward on the non-empty cells."""
+    if ckpt is None or not (LOADER_CACHE / "manifest.json").is_file():
+        return None
+    import lightning as L
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf, open_dict
+
+    from motionnet_pl.builders import build_module
+    from motionnet_pl.checkpoints.loader import load_weights
+    from motionnet_pl.config.compose import compose_config
+
+    cfg = compose_config("eval", "experiment=default", f"ckpt_path={ckpt}")
+    rows, agree, reference = {}, {}, None
+    for name, inference in ACCURACY.items():
+        log(f"accuracy: {name}")
+        with open_dict(cfg):
+            cfg.speed.inference = OmegaConf.create(inference) if inference else None
+        module = build_module(cfg)
+        load_weights(module, ckpt)
+        datamodule = instantiate(cfg.data)
+        trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                            enable_progress_bar=False, enable_model_summary=False)  # fmt: skip
+        trainer.test(module, datamodule=datamodule, verbose=False)
+        rows[name] = dict(module.test_results)
+        predict = module.__dict__["_fast_predictor"] or module.net.eval()
+        classes = []
+        with torch.inference_mode():
+            for batch in datamodule.test_dataloader():
+                mask = batch["non_empty"].bool()
+                classes.append(predict(batch["bev"]).cls.argmax(1)[mask])
+        classes = torch.cat(classes)
+        reference = classes if reference is None else reference
+        agree[name] = float((classes == reference).float().mean())
+    return {"ckpt": str(ckpt.relative_to(ROOT)), "rows": rows, "agree": agree}
+
+
+class SparseStemConv(torch.nn.Module):
+    """The stem's first 3 x 3 convolution computed from the occupied voxels only: for each of
+    the 9 kernel offsets, the weight columns of the occupied voxels' height cells added into
+    the output cells they reach (``index_add_``), then the bias. Same values as the dense
+    convolution on a binary input (up to the order of the additions)."""
+
+    def __init__(self, conv: torch.nn.Conv2d) -> None:
+        super().__init__()
+        w = conv.weight.detach()  # [C, Z, 3, 3]
+        self.register_buffer("w", w.permute(2, 3, 1, 0).contiguous())  # [3, 3, Z, C]
+        self.register_buffer("b", conv.bias.detach() if conv.bias is not None else None)
+
+    def forward(self, occ: torch.Tensor) -> torch.Tensor:
+        """``occ [N, Z, H, W]`` binary -> ``[N, C, H, W]``."""
+        n, _, h, wd = occ.shape
+        c = self.w.shape[-1]
+        idx = occ.nonzero(as_tuple=True)  # (frame, z, y, x) of the occupied voxels
+        out = torch.zeros(n * (h + 2) * (wd + 2), c)
+        f, z, y, x = idx
+        for dy in range(3):
+            for dx in range(3):
+                # Voxel (y, x) reaches output (y + 1 - dy, x + 1 - dx); padded by one cell.
+                target = (f * (h + 2) + (y + 2 - dy)) * (wd + 2) + (x + 2 - dx)
+                out.index_add_(0, target, self.w[dy, dx][z])
+        out = out.view(n, h + 2, wd + 2, c)[:, 1:-1, 1:-1].permute(0, 3, 1, 2)
+        return out + self.b.view(1, -1, 1, 1) if self.b is not None else out
+
+
+def measure_sparse(size: int, rounds: int) -> dict:
+    from motionnet_pl.deploy.fast import fold_batchnorm
+
+    net = fold_batchnorm(build_net())
+    conv = net.backbone.stem[0].conv
+    frames = random_bev(1, size)[0]  # [T, Z, H, W]
+    sparse = SparseStemConv(conv)
+    dense_bf16 = torch.compile(conv, dynamic=False)
+    whole = compile_for_inference(build_net(), **ALL)
+    bev = frames[None]
+    with torch.inference_mode():
+        want = conv(frames)
+        got = sparse(frames)
+        dense_bf16(frames)
+        whole(bev)
+
+    def bf16() -> None:
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+            dense_bf16(frames)
+
+    def timed(fn):
+        def run() -> None:
+            with torch.inference_mode():
+                fn()
+
+        return run
+
+    bf16()
+    fns = {
+        "dense fp32 (oneDNN)": timed(lambda: conv(frames)),
+        "dense bf16, compiled": bf16,
+        "sparse scatter (occupied voxels)": timed(lambda: sparse(frames)),
+        "whole network, fast bf16": lambda: whole(bev),
+    }
+    times = round_robin(fns, rounds, "cpu")
+    return {
+        "size": size,
+        "occupied": int(frames.sum()),
+        "max_diff": float((got - want).abs().max()),
+        "ms": {k: median_ms(v) for k, v in times.items()},
+    }
+
+
+def child_streaming(spec: dict) -> dict:
+    """In a fresh process: ``StreamingPredictor`` over ``sweeps`` consecutive sweeps of the
+    synthetic world's first scene (after 3 warm-up sweeps)."""
+    from motionnet_pl.data.nuscenes import NuScenesReader
+    from motionnet_pl.deploy.streaming import STAGES, StreamingPredictor
+    from motionnet_pl.utils.malloc import keep_freed_memory
+
+    keep_freed_memory()
+    reader = NuScenesReader(WORLD)
+    scene = reader.scenes[0]
+    sds = reader.lidar_sweeps(scene["token"])[: spec["sweeps"] + 3]
+    half = spec["half"]
+    grid = Grid(x_range=(-half, half), y_range=(-half, half))
+    fast = dict(CONFIGS[spec["config"]])
+    if fast["precision"] == "int8":
+        fast["calibration"] = calibration(grid.H)
+    sp = StreamingPredictor(build_net(), grid=grid, fast=fast)
+    loads = [(reader.load_points(sd), reader.sensor_to_global(sd)) for sd in sds]
+    results = [sp.push(p, pose) for p, pose in loads]
+    steady = results[3:]
+    return {
+        "scene": scene["name"],
+        "sweeps": len(steady),
+        "grid": grid.H,
+        "points": statistics.median(len(p) for p, _ in loads),
+        "stages": {s: percentiles([r.timings[s] for r in steady]) for s in (*STAGES, "total")},
+    }
+
+
+def run_child(spec: dict) -> dict:
+    proc = subprocess.run(
+        [sys.executable, __file__, "--child", json.dumps(spec)],
+        capture_output=True, text=True, timeout=3000,
+    )  # fmt: skip
+    if proc.returncode != 0:
+        raise RuntimeError(f"child {spec} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def measure_streaming(sweeps: int, half: float) -> dict | None:
+    if not (WORLD / "splits.json").is_file():
+        return None
+    out = {}
+    for name in ("fast bf16 (fold + CL + compile + bf16)", FASTEST):
+        log(f"streaming: {name}")
+        out[name] = run_child({"kind": "streaming", "config": name, "sweeps": sweeps,
+                               "half": half})  # fmt: skip
+    return out
+
+
+def pair_step(pairs: int, size: int, fast: bool, device: torch.device | None = None):
+    """``MotionNetModule.training_step`` on a batch of ``pairs`` pairs (one 2B forward), all
+    loss terms, then backward and Adam; ``fast``: ``speed=fast`` (bf16 autocast, channels-last,
+    torch.compile), else eager fp32."""
+    from motionnet_pl.training.module import MotionNetModule
+
+    grid = Grid(x_range=(-size / 8, size / 8), y_range=(-size / 8, size / 8))
+    module = MotionNetModule(
+        net=build_net().train(),
+        losses=loss_terms("all", grid),
+        optimizer=functools.partial(torch.optim.Adam, lr=1.6e-3),
+        channels_last=fast,
+        compile=fast,
+    ).to(device or "cpu")
+    module.train()
+    module.log = lambda *args, **kwargs: None  # no trainer here: the step's logging is skipped
+    opt = module.configure_optimizers()
+    batch = to_device(random_batch(pairs, size, pair=True), device or torch.device("cpu"))
+    kind = (device or torch.device("cpu")).type
+
+    def step() -> None:
+        opt.zero_grad(set_to_none=True)
+        with torch.autocast(kind, dtype=torch.bfloat16, enabled=fast):
+            total = module.training_step(batch, 0)
+        total.backward()
+        opt.step()
+
+    return step
+
+
+def child_train_memory(spec: dict) -> dict:
+    step = pair_step(spec["pairs"], spec["size"], spec["fast"])
+    before = vm_hwm_mib()
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - t0)
+    return {"peak_mib": vm_hwm_mib(), "before_mib": before, "last_step_s": times[-1]}
+
+
+def measure_train(size: int, rounds: int, pairs: int, big_pairs: int) -> dict:
+    steps = {"eager fp32": pair_step(pairs, size, False),
+             "speed=fast (bf16 + CL + compile)": pair_step(pairs, size, True)}  # fmt: skip
+    for name, step in steps.items():
+        log(f"train: warming up {name}")
+        step()
+        step()
+    times = round_robin(steps, rounds, "cpu")
+    memory = {}
+    for fast, n in ((False, pairs), (True, pairs), (True, big_pairs)):
+        log(f"train: memory, fast={fast}, {n} pairs")
+        try:
+            memory[f"{'speed=fast' if fast else 'eager fp32'}, {n} pairs"] = run_child(
+                {"kind": "train_memory", "pairs": n, "size": size, "fast": fast}
+            )
+        except RuntimeError as err:
+            memory[f"{'speed=fast' if fast else 'eager fp32'}, {n} pairs"] = {
+                "error": str(err).splitlines()[-1]
+            }
+    loader = None
+    if (LOADER_CACHE / "manifest.json").is_file():
+        from motionnet_pl.data.datamodule import MotionNetDataModule
+
+        manifest = json.loads((LOADER_CACHE / "manifest.json").read_text())
+        grid = Grid(**manifest["config"]["grid"])
+        dm = MotionNetDataModule(str(LOADER_CACHE), grid=grid.to_dict(), batch_size=pairs,
+                                 num_workers=2, pairs=True, progress=False)  # fmt: skip
+        dm.setup("fit")
+        n, t0 = 0, time.perf_counter()
+        for i, batch in enumerate(dm.train_dataloader()):
+            n += batch["bev"].shape[0]
+            if i >= 16:
+                break
+        loader = {"grid": grid.H, "pairs_per_s": n / (time.perf_counter() - t0)}
+    return {"size": size, "pairs": pairs, "times": times, "memory": memory, "loader": loader}
+
+
+# --------------------------------------------------------------------------------- rendering
+def render(args, results: dict, started: str, load_start: str) -> str:
+    lines = [
+        "## Deployment: int8, sparse stem, streaming, pair-batch training "
+        "(scripts/bench_deploy.py)",
+        "",
+        f"Run {started} on `{platform.machine()}`, {os.cpu_count()} CPUs, torch "
+        f"{torch.__version__}, {torch.get_num_threads()} threads. Load average at start "
+        f"{load_start}, at end {load_text()} (ratios are measured round-robin in one process).",
+        "",
+    ]
+    r = results.get("int8")
+    if r:
+        eager = median_ms(r["times"]["eager fp32"])
+        rows = []
+        for name, t in r["times"].items():
+            ms = median_ms(t)
+            d = " / ".join(f"{v:.1e}" for v in r["diffs"][name])
+            agree = f"{100 * r['agree'][name]:.2f} %"
+            rows.append([name, f"{ms:.1f}", f"{eager / ms:.2f}x", d, agree,
+                         f"{r['prepare_s'][name]:.1f}"])  # fmt: skip
+        lines += [f"### Inference, batch 1, 5 x 13 x {r['size']} x {r['size']}, CPU", "",
+                  f"Median of {args.rounds} rounds; random weights and occupancy. int8 is "
+                  "calibrated on 8 random clips.", "",
+                  table(["configuration", "median ms", "speed-up vs eager fp32",
+                         "max abs diff disp / cls / state", "class argmax = eager (occupied)",
+                         "prepare + 2 calls, s"], rows), ""]  # fmt: skip
+    r = results.get("accuracy")
+    if r:
+        keys = ["err_static_mean", "err_slow_mean", "err_slow_median", "err_fast_mean",
+                "err_fast_median", "mca", "oa"]  # fmt: skip
+        base = r["rows"]["eager fp32 (training forward)"]
+        rows = []
+        for name, row in r["rows"].items():
+            cells = []
+            for k in keys:
+                v, b = row.get(k, float("nan")), base.get(k, float("nan"))
+                rel = 100 * (v - b) / b if b else 0.0
+                cells.append(f"{v:.4f} ({rel:+.2f}%)")
+            rows.append([name, *cells, f"{100 * r['agree'][name]:.2f} %"])
+        lines += ["### Accuracy on the synthetic test split", "",
+                  f"`make train`'s checkpoint `{r['ckpt']}`, the Lightning test loop; int8 "
+                  "calibrated on 16 train clips. In brackets the change relative to the first "
+                  "row (target <= 1 %); last column: the class argmax equal to the first row's "
+                  "on the non-empty cells (target >= 99 %).", "",
+                  table(["path", *keys, "argmax = fp32"], rows), ""]  # fmt: skip
+    r = results.get("sparse")
+    if r:
+        rows = [[k, f"{v:.2f}"] for k, v in r["ms"].items()]
+        lines += [f"### Sparse stem ({r['size']} x {r['size']}, 5 frames)", "",
+                  f"The stem's first 3 x 3 convolution (13 -> 32 channels, BatchNorm folded) over "
+                  f"the 5 frames of a random clip with {r['occupied']} occupied voxels "
+                  f"({100 * OCCUPANCY:.1f} %); the scatter differs from the dense convolution by "
+                  f"at most {r['max_diff']:.1e}. Median of {args.rounds} rounds.", "",
+                  table(["what", "median ms"], rows), ""]  # fmt: skip
+    r = results.get("streaming")
+    if r:
+        rows = []
+        for name, res in r.items():
+            for stage in ("model", "total"):
+                p = res["stages"][stage]
+                rows.append([name, stage, *(f"{p[k]:.1f}" for k in ("median", "p90", "p99",
+                                                                    "max"))])  # fmt: skip
+        first = next(iter(r.values()))
+        lines += [f"### Streaming, {first['grid']} x {first['grid']}, one sweep in, prediction out",
+                  "", f"`StreamingPredictor` over {first['sweeps']} consecutive sweeps of "
+                  f"`{first['scene']}` (median {first['points']:.0f} points per sweep) after 3 "
+                  "warm-up sweeps, each configuration in a fresh process after "
+                  "`utils.malloc.keep_freed_memory()`. Target: median <= 35 ms, p99 <= 50 ms "
+                  "end to end (`total`); `model` is the network's own stage.", "",
+                  table(["path", "stage", "median ms", "p90 ms", "p99 ms", "max ms"], rows),
+                  ""]  # fmt: skip
+    r = results.get("train")
+    if r:
+        eager = median_ms(r["times"]["eager fp32"])
+        rows = [[name, f"{median_ms(t):.0f}", f"{eager / median_ms(t):.2f}x",
+                 f"{2 * r['pairs'] / statistics.median(t):.2f}"]
+                for name, t in r["times"].items()]  # fmt: skip
+        mem = [[k, f"{v['peak_mib']:.0f}" if "peak_mib" in v else v.get("error", "?"),
+                f"{v['last_step_s']:.2f}" if "last_step_s" in v else ""]
+               for k, v in r["memory"].items()]  # fmt: skip
+        lines += [f"### Training step, pairs as one 2B batch, {r['size']} x {r['size']}, CPU", "",
+                  f"`MotionNetModule.training_step` on {r['pairs']} pairs ({2 * r['pairs']} "
+                  "clips in one forward), all loss terms (base, spatial, foreground and "
+                  "background temporal), backward and Adam; median of "
+                  f"{args.train_rounds} rounds.", "",
+                  table(["configuration", "median ms/step", "speed-up", "clips/s"], rows), "",
+                  "Peak memory (fresh process each, VmHWM, MiB):", "",
+                  table(["configuration", "peak MiB", "3rd step, s"], mem), ""]  # fmt: skip
+        if r["loader"]:
+            lines += [f"The train DataLoader (2 workers, pair batches of {r['pairs']}, the "
+                      f"{r['loader']['grid']} x {r['loader']['grid']} cache of `make train`) "
+                      f"delivers {r['loader']['pairs_per_s']:.1f} clips/s.", ""]  # fmt: skip
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sections", default=",".join(SECTIONS))
+    p.add_argument("--quick", action="store_true", help="tiny sizes: a smoke check")
+    p.add_argument("--rounds", type=int, default=15)
+    p.add_argument("--train-rounds", type=int, default=5)
+    p.add_argument("--merge", default=None, help="Markdown file whose region to replace")
+    p.add_argument("--out", default=None, help="write the Markdown here")
+    p.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")
+    if args.child:
+        spec = json.loads(args.child)
+        fn = child_streaming if spec["kind"] == "streaming" else child_train_memory
+        print(json.dumps(fn(spec)))
+        return 0
+    sections = [s for s in args.sections.split(",") if s]
+    unknown = set(sections) - set(SECTIONS)
+    if unknown:
+        print(f"error: --sections: unknown {sorted(unknown)}; expected {SECTIONS}", file=sys.stderr)
+        return 2
+    size = 32 if args.quick else 256
+    if args.quick:
+        args.rounds, args.train_rounds = 2, 2
+    started = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
+    load_start = load_text()
+    results: dict = {}
+    if "int8" in sections:
+        results["int8"] = measure_int8(size, args.rounds)
+    if "accuracy" in sections and not args.quick:
+        results["accuracy"] = measure_accuracy(latest_checkpoint())
+    if "sparse" in sections:
+        results["sparse"] = measure_sparse(size, args.rounds)
+    if "streaming" in sections:
+        results["streaming"] = measure_streaming(20 if args.quick else 320, size / 8)
+    if "train" in sections:
+        results["train"] = measure_train(size, args.train_rounds, 1 if args.quick else 2,
+                                         2 if args.quick else 8)  # fmt: skip
+    text = render(args, results, started, load_start)
+    if args.out:
+        Path(args.out).write_text(text)
+    if args.merge:
+        from bench_merge import merge_region
+
+        merge_region(args.merge, "bench_deploy.py", text)
+    if not args.out and not args.merge:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
