@@ -10,6 +10,7 @@ import torch
 
 from motionnet_pl.deploy import quantize
 from motionnet_pl.deploy.fast import compile_for_inference
+from motionnet_pl.models.postprocess import suppress_jitter
 from tests.helpers import random_bev, random_bn_model
 
 int8_here = pytest.mark.skipif(
@@ -42,6 +43,13 @@ def test_int8_outputs_close_to_eager_and_batch_free(backend):
         assert (g - w).abs().max().item() <= 0.03 * w.abs().max().item(), name
     agree = (got.cls.argmax(1) == want.cls.argmax(1)).float().mean().item()
     assert agree >= 0.99
+    # Jitter suppression and argmax in the same int8 graph: the int8 outputs, post-processed.
+    disp, cls, state = fast.postprocessed()(bev)
+    expect = suppress_jitter(got.absolute_disp(), got.cls, got.state)
+    assert (cls == got.cls.argmax(1)).float().mean().item() >= 0.99
+    assert (state == got.state.argmax(1)).float().mean().item() >= 0.99
+    close = ((disp - expect).abs() <= 0.03 * expect.abs().max()).float().mean().item()
+    assert close >= 0.99
     assert model.training is False and any(  # the caller's model is left as it was
         isinstance(m, torch.nn.BatchNorm2d) for m in model.modules()
     )

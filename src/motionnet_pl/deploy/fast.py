@@ -222,6 +222,10 @@ class FastPredictor:
         network, ``suppress_jitter`` (``settings``, or its fields as keywords) and the argmax
         in one graph (compiled when this predictor is)."""
         jitter = JitterSettings.from_config(settings or postprocess)
+        postprocessed = getattr(self.module, "postprocessed", None)
+        if postprocessed is not None:  # OpenVINO int8: one graph of its own, run outside torch
+            fn = postprocessed(lambda net: _Postprocessed(net, False, jitter))
+            return lambda bev: self._run(fn, bev)
         fn = self._compiled(_Postprocessed(self.module, self.settings.channels_last, jitter))
         return lambda bev: self._run(fn, bev)
 

@@ -180,24 +180,46 @@ def _quiet() -> Iterator[None]:
         yield
 
 
-class OpenVINONetwork(nn.Module):
-    """``bev [B, T, Z, H, W] -> MotionNetOutput``: a network compiled by OpenVINO (its input
-    made contiguous float32 and handed over as numpy; outputs back as torch tensors).
+def _run_openvino(compiled: Any, bev: torch.Tensor) -> list[torch.Tensor]:
+    """The outputs of an ``openvino.CompiledModel`` on ``bev`` (contiguous float32 numpy in,
+    torch tensors out)."""
+    out = compiled(bev.detach().to("cpu", torch.float32).contiguous().numpy())
+    return [torch.from_numpy(out[i]) for i in range(len(out))]
 
-    ``compiled``: the ``openvino.CompiledModel`` (``bev -> (disp, cls, state)``), ``relative``
-    as for ``Int8Network``. Not traceable by ``torch.compile``: run it eagerly.
+
+class OpenVINONetwork(nn.Module):
+    """``bev [B, T, Z, H, W] -> MotionNetOutput``: a network quantized and compiled by
+    OpenVINO. Not traceable by ``torch.compile``: run it eagerly.
+
+    ``compiled``: the ``openvino.CompiledModel`` (``bev -> (disp, cls, state)``); ``relative``
+    as for ``Int8Network``; ``source`` (the float network) and ``calibration`` (its clips,
+    kept as uint8 occupancy) let ``postprocessed`` quantize the network together with its
+    post-processing.
     """
 
-    def __init__(self, compiled: Any, relative: bool) -> None:
+    def __init__(
+        self, compiled: Any, relative: bool, source: nn.Module, calibration: list[torch.Tensor]
+    ) -> None:
         super().__init__()
         self.compiled = compiled
         self.relative = relative
+        self._source = [source]  # not a submodule: .to() / state_dict() are the compiled graph's
+        self._calibration = [bev.to(torch.uint8) for bev in calibration]
 
     def forward(self, bev: torch.Tensor) -> MotionNetOutput:
-        x = bev.detach().to("cpu", torch.float32).contiguous().numpy()
-        out = self.compiled(x)
-        disp, cls, state = (torch.from_numpy(out[i]) for i in range(3))
+        disp, cls, state = _run_openvino(self.compiled, bev)
         return MotionNetOutput(disp=disp, cls=cls, state=state, relative=self.relative)
+
+    def postprocessed(
+        self, graph: Callable[[nn.Module], nn.Module]
+    ) -> Callable[[torch.Tensor], tuple[torch.Tensor, ...]]:
+        """``bev -> outputs of graph(source)``, that module (the network followed by its
+        jitter suppression and argmax, ``deploy.fast``) quantized and compiled by OpenVINO as
+        one graph with the same calibration clips: no PyTorch operation runs after OpenVINO's
+        (their thread pools would contend for the cores)."""
+        inputs = [bev.float() for bev in self._calibration]
+        compiled = _openvino_int8(graph(self._source[0]), inputs)
+        return lambda bev: tuple(_run_openvino(compiled, bev))
 
 
 def quantize_int8(
@@ -224,12 +246,13 @@ def quantize_int8(
     with torch.no_grad():
         relative = bool(net(inputs[0][:1]).relative)
     if backend == "openvino":
-        return OpenVINONetwork(_openvino_int8(net, inputs), relative)
+        return OpenVINONetwork(_openvino_int8(_Tupled(net), inputs), relative, net, inputs)
     return Int8Network(_pt2e_int8(net, inputs, layout or (lambda bev: bev)), relative)
 
 
-def _openvino_int8(net: nn.Module, inputs: list[torch.Tensor]) -> Any:
-    """``nncf.quantize`` of the converted network, compiled for the CPU for latency."""
+def _openvino_int8(graph: nn.Module, inputs: list[torch.Tensor]) -> Any:
+    """``nncf.quantize`` of the converted ``graph`` (``bev -> tuple of tensors``), compiled for
+    the CPU for latency."""
     with _quiet():
         import nncf
         import openvino as ov
@@ -238,7 +261,7 @@ def _openvino_int8(net: nn.Module, inputs: list[torch.Tensor]) -> Any:
         example = torch.cat([inputs[0][:1]] * 2).contiguous()
         with torch.no_grad():
             model = ov.convert_model(
-                _Tupled(net),
+                graph.eval(),
                 example_input=example,
                 input=[(-1, *example.shape[1:])],  # batch size free
             )
