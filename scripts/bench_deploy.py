@@ -288,7 +288,7 @@ def measure_streaming(sweeps: int, half: float) -> dict | None:
 def pair_step(pairs: int, size: int, fast: bool, device: torch.device | None = None):
     """``MotionNetModule.training_step`` on a batch of ``pairs`` pairs (one 2B forward), all
     loss terms, then backward and Adam; ``fast``: ``speed=fast`` (bf16 autocast, channels-last,
-    torch.compile), else eager fp32."""
+    torch.compile, fused Adam), else eager fp32."""
     from motionnet_pl.training.module import MotionNetModule
 
     grid = Grid(x_range=(-size / 8, size / 8), y_range=(-size / 8, size / 8))
@@ -298,6 +298,7 @@ def pair_step(pairs: int, size: int, fast: bool, device: torch.device | None = N
         optimizer=functools.partial(torch.optim.Adam, lr=1.6e-3),
         channels_last=fast,
         compile=fast,
+        fused_optimizer=fast,
     ).to(device or "cpu")
     module.train()
     module.log = lambda *args, **kwargs: None  # no trainer here: the step's logging is skipped
@@ -327,8 +328,10 @@ def child_train_memory(spec: dict) -> dict:
 
 
 def measure_train(size: int, rounds: int, pairs: int, big_pairs: int) -> dict:
-    steps = {"eager fp32": pair_step(pairs, size, False),
-             "speed=fast (bf16 + CL + compile)": pair_step(pairs, size, True)}  # fmt: skip
+    steps = {
+        "eager fp32": pair_step(pairs, size, False),
+        "speed=fast (bf16 + CL + compile + fused Adam)": pair_step(pairs, size, True),
+    }
     for name, step in steps.items():
         log(f"train: warming up {name}")
         step()

@@ -3,6 +3,7 @@
 precision: 32-true     # Lightning's precision: 32-true, bf16-mixed (autocast), 16-mixed, ...
 channels_last: false   # conv weights and the BEV input in channels-last memory order
 compile: false         # torch.compile the network: true, or a mapping of torch.compile kwargs
+fused_optimizer: false # the optimizer's fused implementation (Adam, AdamW: fused=True)
 # Test with the deployment path (motionnet_pl.deploy.fast.compile_for_inference) instead of the
 # training forward, e.g. speed.inference={precision: bf16}: null = the training forward.
 inference: null

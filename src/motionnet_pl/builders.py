@@ -47,6 +47,7 @@ def build_module(cfg: DictConfig):
         mgda=mgda,
         channels_last=bool(speed.get("channels_last", False)),
         compile=compile_opts,
+        fused_optimizer=bool(speed.get("fused_optimizer", False)),
         inference=(
             OmegaConf.to_container(speed["inference"], resolve=True)
             if speed.get("inference")

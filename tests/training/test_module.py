@@ -138,6 +138,28 @@ def test_speed_config_group_reaches_the_module():
         validate_config(compose_train("speed.inference={precision: fp16}"))
     with pytest.raises(ConfigError, match="speed.inference.fast"):
         validate_config(compose_train("speed.inference={fast: true}"))
+    assert build_module(compose_train("speed=fast", "trainer=cpu")).fused_optimizer
+
+
+def test_fused_optimizer_steps_like_the_loop_one():
+    """``speed.fused_optimizer``: Adam's fused kernel, the same update as its per-parameter
+    loop (one step on the same batch from the same weights: the same gradients)."""
+    batch = tiny_batch()
+    torch.manual_seed(0)
+    plain = make_module([ClassificationLoss(), StateLoss(), MotionLoss()])
+    fused = make_module([ClassificationLoss(), StateLoss(), MotionLoss()], fused_optimizer=True)
+    fused.load_state_dict(plain.state_dict())
+    start = [p.detach().clone() for p in plain.parameters()]
+    opts = [m.configure_optimizers() for m in (plain, fused)]
+    assert [o.param_groups[0]["fused"] for o in opts] == [None, True]
+    for module, opt in zip((plain, fused), opts, strict=True):
+        opt.zero_grad()
+        module.compute_losses(module(batch["bev"]), batch)[0].backward()
+        opt.step()
+    for a, b in zip(plain.parameters(), fused.parameters(), strict=True):
+        torch.testing.assert_close(b, a, atol=1e-7, rtol=1e-6)
+    moved = sum(int((a != s).any()) for a, s in zip(plain.parameters(), start, strict=True))
+    assert moved >= len(start) // 2  # the step did update the weights
 
 
 @pytest.mark.slow

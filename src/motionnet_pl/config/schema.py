@@ -198,6 +198,7 @@ class SpeedSchema:
     precision: Any = _f(choices=PRECISIONS)
     channels_last: bool
     compile: bool | dict[str, Any]
+    fused_optimizer: bool
     inference: InferenceSchema | None
 
 

@@ -42,6 +42,8 @@ class MotionNetModule(L.LightningModule):
         compile: ``torch.compile`` the network's forward (and so its backward) for training
             and evaluation: False, True or a mapping of ``torch.compile`` keyword arguments
             (``speed.compile``). The state dict keeps the plain network's names.
+        fused_optimizer: build the optimizer with ``fused=True`` (Adam's and AdamW's fused
+            implementation; ``speed.fused_optimizer``).
         inference: test with the deployment path instead of the training forward:
             ``motionnet_pl.deploy.fast.compile_for_inference`` keyword arguments (``precision``,
             ``compile``, ...; ``speed.inference``), applied to the network at the start of each
@@ -67,6 +69,7 @@ class MotionNetModule(L.LightningModule):
         mgda: Any | None = None,
         channels_last: bool = False,
         compile: bool | Mapping[str, Any] = False,
+        fused_optimizer: bool = False,
         inference: Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__()
@@ -81,6 +84,7 @@ class MotionNetModule(L.LightningModule):
         options = {"dynamic": False, **(dict(compile) if isinstance(compile, Mapping) else {})}
         self.__dict__["_compiled_net"] = torch.compile(net, **options) if compile else None
         self.inference_cfg = dict(inference) if inference is not None else None
+        self.fused_optimizer = bool(fused_optimizer)
         self.__dict__["_fast_predictor"] = None
         terms = list(losses.values()) if isinstance(losses, Mapping) else list(losses)
         terms = [t for t in terms if t is not None]
@@ -301,7 +305,11 @@ class MotionNetModule(L.LightningModule):
 
     # ---------------------------------------------------------------- optimizer
     def configure_optimizers(self):
-        optimizer = self.optimizer_factory(params=self.parameters())
+        if self.fused_optimizer:
+            # One kernel per step for all parameters (the per-parameter loop otherwise).
+            optimizer = self.optimizer_factory(params=self.parameters(), fused=True)
+        else:
+            optimizer = self.optimizer_factory(params=self.parameters())
         if self.scheduler_factory is None:
             return optimizer
         scheduler = self.scheduler_factory(optimizer=optimizer)
