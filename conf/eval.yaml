@@ -18,7 +18,8 @@ defaults:
 task_name: eval
 method_name: MotionNet
 seed: 42
-ckpt_path: ???            # a checkpoint file
+ckpt_path: null           # a checkpoint file (ours or the authors'), or
+run_id: null              # an MLflow run of the tracking store: its logged model or checkpoint
 checkpoint_format: auto   # auto | lightning | official (the authors' model_state_dict format)
 baseline_static: true
 tags: []                  # MLflow tags of the run (each `name` or `name:value`)

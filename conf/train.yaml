@@ -30,3 +30,4 @@ optimized_metric: null   # a key of the results (e.g. test/err_fast_mean) return
 tags: []                 # MLflow tags of the run (each `name` or `name:value`), e.g. tags=[baseline,lr:high]
 print_config: true       # print the composed config as a tree at start
 log_mlflow_model: true   # log the network as an MLflow model (needs an MLflow logger)
+registered_model_name: null  # also register that model under this name in the MLflow model registry

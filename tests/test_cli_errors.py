@@ -186,5 +186,6 @@ def test_a_traceback_free_line_from_the_installed_script(tmp_path):
     proc = run_app("motionnet-eval", tmp_path, "debug=smoke")
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
-        "error: config ckpt_path: a value is required (give ckpt_path=...)"
+        "error: config ckpt_path: a value is required (give ckpt_path=..., or run_id=... for "
+        "an MLflow run)"
     ]

@@ -252,5 +252,7 @@ def fit_and_test(
             return results
     if logger is not None and cfg.get("log_mlflow_model", True):
         shape = (datamodule.num_frames, datamodule.grid.Z, datamodule.grid.H, datamodule.grid.W)
-        log_mlflow_model(logger, module.net, shape, out_dir)
+        log_mlflow_model(
+            logger, module.net, shape, out_dir, module.run_config, cfg.get("registered_model_name")
+        )
     return results

@@ -243,11 +243,17 @@ def test_the_train_config_is_printed_at_start_unless_switched_off(capsys):
 
 
 def test_missing_values_and_top_level_keys_are_refused_before_any_run():
-    cfg = compose_config("eval", "debug=smoke")
+    cfg = compose_config("train", "debug=smoke", "ckpt_path=???")
     assert missing_values(cfg) == ["ckpt_path"]
     with pytest.raises(ConfigError, match="config ckpt_path: a value is required"):
         validate_job_config(cfg)
     validate_job_config(cfg, require_values=False)  # a sweep's config: its jobs may set it
+    # motionnet-eval: a checkpoint or an MLflow run (check_eval_source), one of them.
+    with pytest.raises(ConfigError, match="config ckpt_path: a value is required"):
+        validate_job_config(compose_config("eval", "debug=smoke"))
+    both = compose_config("eval", "debug=smoke", "ckpt_path=a.ckpt", "run_id=abc")
+    with pytest.raises(ConfigError, match="ckpt_path=a.ckpt and run_id=abc: give one of them"):
+        validate_job_config(both)
     with pytest.raises(ConfigError, match="seed='abc': expected an integer"):
         validate_job_config(compose_train("seed=abc"))
     with pytest.raises(ConfigError, match="data.num_frames=9"):

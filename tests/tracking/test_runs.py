@@ -47,7 +47,11 @@ def test_a_multirun_is_one_parent_with_two_tagged_children(sweep):
         for key in ("train/loss", "val/loss", "test/err_static_mean", "test/oa"):
             assert key in child.data.metrics, key
         artifacts = {a.path for a in client.list_artifacts(child.info.run_id)}
-        assert {"config_resolved.yaml", "overrides.yaml", "eval_table.md", "model"} <= artifacts
+        assert {"config_resolved.yaml", "overrides.yaml", "eval_table.md"} <= artifacts
+        models = client.search_logged_models(
+            [child.info.experiment_id], filter_string=f"source_run_id = '{child.info.run_id}'"
+        )
+        assert [m.name for m in models] == ["model"]  # the run's logged model (MLflow 3)
         figures = client.list_artifacts(child.info.run_id, "figures/test")
         assert figures and all(f.path.endswith(".png") and f.file_size > 0 for f in figures)
 

@@ -198,9 +198,7 @@ def load_network(path: str | Path | None, model_cfg: Any | None = None) -> Loade
     if model_cfg is None:
         net, what = build_official_architecture(), "the release's MotionNet"
     else:
-        from hydra.utils import instantiate
-
-        net, what = instantiate(model_cfg), _target_name(model_cfg)
+        net, what = build_network(model_cfg, path), _target_name(model_cfg)
     problems = describe_mismatch(net.state_dict(), state)
     if problems:
         hint = (
@@ -211,6 +209,78 @@ def load_network(path: str | Path | None, model_cfg: Any | None = None) -> Loade
         raise CheckpointError(f"{path}: its weights do not fit {what}: {problems}{hint}")
     net.load_state_dict(state)
     return LoadedNetwork(net.eval(), carried, "lightning")
+
+
+def build_network(model_cfg: Any, path: str | Path | None = None) -> nn.Module:
+    """The network of a model config (a ``_target_`` mapping); a target that cannot be
+    imported or built (a plugin backbone whose package is not installed here) is a
+    ``CheckpointError`` naming it and the checkpoint ``path`` whose config it is."""
+    from hydra.utils import instantiate
+
+    try:
+        return instantiate(model_cfg)
+    except Exception as err:  # noqa: BLE001 - import or constructor errors of the target
+        cause = err.__cause__ or err
+        first = (str(cause).splitlines() or [""])[0][:200]
+        where = f"{path}: its network " if path is not None else "the network "
+        raise CheckpointError(
+            f"{where}{_target_name(model_cfg)} cannot be built here "
+            f"({type(cause).__name__}: {first}); install the package that provides it"
+        ) from None
+
+
+def describe_checkpoint(obj: Any) -> str:
+    """What a checkpoint (``read_checkpoint``'s contents) holds, in words: its model and grid
+    (from the config it carries), or that it carries none."""
+    from motionnet_pl.checkpoints.official import is_official_checkpoint
+
+    if is_official_checkpoint(obj):
+        return "the authors' release MotionNet (no config)"
+    carried = obj.get(CONFIG_KEY) if isinstance(obj, dict) else None
+    if not carried:
+        return "no config (an older checkpoint)"
+    grid = (carried.get("data") or {}).get("grid") or {}
+    crop = f", trained on x {grid.get('x_range')} y {grid.get('y_range')} m" if grid else ""
+    return f"{_target_name(carried.get('model') or {})}{crop}"
+
+
+def check_fits(path: str | Path, model_cfg: Any, fmt: str = "auto") -> None:
+    """Refuse, before a run or data is built, a checkpoint whose weights do not fit the network
+    of ``model_cfg``: one ``CheckpointError`` line saying what the file holds
+    (``describe_checkpoint``, the model keys where its config differs) and what was asked."""
+    from motionnet_pl.checkpoints.official import load_official_checkpoint
+
+    path = Path(path)
+    found, obj = _open(path, require=None if fmt == "auto" else fmt)
+    if found == "official":
+        state = load_official_checkpoint(path).state_dict()
+    else:
+        state = {k[len("net.") :]: v for k, v in obj["state_dict"].items() if k.startswith("net.")}
+    problems = describe_mismatch(build_network(model_cfg, path).state_dict(), state)
+    if not problems:
+        return
+    carried = (obj.get(CONFIG_KEY) or {}).get("model") if found == "lightning" else None
+    diffs = _differences(carried, model_cfg) if carried else ""
+    raise CheckpointError(
+        f"{path} holds {describe_checkpoint(obj)}; the config asks for "
+        f"{_target_name(model_cfg)}{diffs}: {problems}"
+    )
+
+
+def _differences(held: Any, asked: Any, limit: int = 3) -> str:
+    from omegaconf import OmegaConf
+
+    def flat(node: Any, prefix: str = "model") -> dict[str, Any]:
+        if OmegaConf.is_config(node):
+            node = OmegaConf.to_container(node, resolve=True)
+        if not isinstance(node, dict):
+            return {prefix: node}
+        return {k: v for key, sub in node.items() for k, v in flat(sub, f"{prefix}.{key}").items()}
+
+    a, b = flat(held), flat(asked)
+    keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    items = [f"{k}={b.get(k)} (the file's: {a.get(k)})" for k in keys[:limit]]
+    return f" ({', '.join(items)})" if items else ""
 
 
 def _target_name(model_cfg: Any) -> str:

@@ -31,7 +31,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from motionnet_pl.errors import ConfigError
+from motionnet_pl.errors import ConfigError, in_multirun
 
 
 # ---------------------------------------------------------------------------------- schemas
@@ -545,3 +545,33 @@ def validate_config(cfg: DictConfig) -> None:
     _cross_checks(groups)
     if "test_checkpoint" in cfg and cfg.test_checkpoint not in TEST_CHECKPOINTS:
         _fail("test_checkpoint", cfg.test_checkpoint, f"one of {', '.join(TEST_CHECKPOINTS)}")
+    _check_model_sources(cfg)
+
+
+def _check_model_sources(cfg: DictConfig) -> None:
+    """``registered_model_name`` (a registry name, with the model logged) and, in
+    ``motionnet-eval`` (which has ``run_id``), ``check_eval_source``."""
+    name = cfg.get("registered_model_name")
+    if name is not None:
+        if not isinstance(name, str) or not name.strip() or any(c in name for c in "/:"):
+            _fail("registered_model_name", name, "a model registry name (no '/' or ':') or null")
+        if not cfg.get("log_mlflow_model", True):
+            _fail("registered_model_name", name, "log_mlflow_model=true (the model it registers)")
+    if "run_id" in cfg:
+        check_eval_source(cfg, sweep=in_multirun())
+
+
+def check_eval_source(cfg: DictConfig, sweep: bool = False) -> None:
+    """``motionnet-eval`` takes exactly one of ``ckpt_path`` and ``run_id`` (a sweep's own
+    config may leave both to its jobs: ``sweep``)."""
+    ckpt, run = (cfg.get(k) not in (None, "") for k in ("ckpt_path", "run_id"))
+    if ckpt and run:
+        raise ConfigError(
+            f"config ckpt_path={cfg.ckpt_path} and run_id={cfg.run_id}: give one of them "
+            "(a checkpoint file, or an MLflow run of the tracking store)"
+        )
+    if not (ckpt or run or sweep):
+        raise ConfigError(
+            "config ckpt_path: a value is required (give ckpt_path=..., or run_id=... for an "
+            "MLflow run)"
+        )
