@@ -123,7 +123,7 @@ def readme_env(monkeypatch, tmp_path):
     monkeypatch.setenv("MOTIONNET_HOME", str(tmp_path))
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     monkeypatch.chdir(tmp_path)
-    (code,) = blocks((ROOT / "README.md").read_text(), "python")
+    (code,) = [b for b in blocks((ROOT / "README.md").read_text(), "python") if "LossTerm" in b]
     pkg, mod = types.ModuleType("my_pkg"), types.ModuleType("my_pkg.losses")
     exec(compile(code, "README.md", "exec"), mod.__dict__)
     pkg.losses = mod

@@ -160,3 +160,58 @@ def test_an_empty_checkpoint_file_is_one_line_in_the_loader_and_the_eval_app(
     argv = ["motionnet-eval", "experiment=smoke", f"ckpt_path={empty}", "~logger"]
     code, _, err = run_main(monkeypatch, capsys, eval_app.main, argv, home=tmp_path / "home")
     assert code == 2 and "an empty file (0 bytes)" in err and "Traceback" not in err
+
+
+def test_a_checkpoint_of_another_architecture_is_named_before_anything_is_built(
+    tmp_path, monkeypatch, capsys
+):
+    from motionnet_pl import eval as eval_app
+    from motionnet_pl.builders import build_module
+    from motionnet_pl.checkpoints.loader import CONFIG_KEY, check_fits, checkpoint_config
+    from tests.helpers import compose_train, run_main
+
+    lstm = compose_train("model=lstm", *SMALL)
+    state = build_module(lstm).state_dict()
+    path = tmp_path / "lstm.ckpt"
+    torch.save({"state_dict": state, CONFIG_KEY: checkpoint_config(lstm)}, path)
+    check_fits(path, lstm.model)  # its own architecture: nothing to say
+    stpn = compose_train(*SMALL)
+    with pytest.raises(CheckpointError) as info:
+        check_fits(path, stpn.model)
+    message = str(info.value)
+    assert message.startswith(
+        f"{path} holds motionnet_pl.models.motionnet.MotionNet with backbone "
+        "motionnet_pl.models.backbones.lstm."
+    )
+    assert "trained on x [-4, 4] y [-4, 4] m; the config asks for" in message
+    assert "backbone motionnet_pl.models.backbones.stpn.STPN (model.backbone._target_=" in message
+    assert "missing" in message and "\n" not in message
+    old = tmp_path / "old.ckpt"
+    torch.save({"state_dict": state}, old)
+    with pytest.raises(CheckpointError, match=r"old.ckpt holds no config \(an older checkpoint\)"):
+        check_fits(old, stpn.model)
+
+    # The eval app: one line, exit 2, before any run or data (no MLflow store, no cache).
+    home = tmp_path / "home"
+    argv = ["motionnet-eval", f"ckpt_path={path}", "model=motionnet", "print_config=false"]
+    code, _, err = run_main(monkeypatch, capsys, eval_app.main, argv, home=home)
+    assert code == 2 and err.count("\n") == 1 and f"error: {path} holds" in err, err
+    assert not list(home.rglob("mlflow.db")) and not (home / "data_cache").exists()
+
+
+def test_a_backbone_that_cannot_be_imported_is_named(tmp_path):
+    from motionnet_pl.checkpoints.loader import CONFIG_KEY, load_network
+
+    model = {
+        "_target_": "motionnet_pl.models.motionnet.MotionNet",
+        "backbone": {"_target_": "no_such_plugin.Backbone"},
+    }
+    path = tmp_path / "plugin.ckpt"
+    torch.save({"state_dict": {}, CONFIG_KEY: {"model": model}}, path)
+    with pytest.raises(CheckpointError) as info:
+        load_network(path)
+    assert str(info.value).startswith(
+        f"{path}: its network motionnet_pl.models.motionnet.MotionNet with backbone "
+        "no_such_plugin.Backbone cannot be built here ("
+    )
+    assert str(info.value).endswith("install the package that provides it")

@@ -150,6 +150,25 @@ class LoadedNetwork:
     net: nn.Module
     config: dict[str, Any] | None
     fmt: str
+    source: str = ""  # the file it came from, for messages
+
+    def check_input(self, grid: Any, num_frames: int, what: str) -> None:
+        """Refuse input of another grid or frame count than the carried data config's, in one
+        ``CheckpointError`` line naming both (``what``: where the input comes from); a network
+        without a config (the authors' files, older checkpoints) is checked by its frames."""
+        frames = getattr(getattr(self.net, "backbone", None), "num_frames", None)
+        if self.config and self.config.get("data"):
+            trained = self.clip_settings()
+            frames = trained.num_frames
+            if trained.grid != grid:
+                raise CheckpointError(
+                    f"{what} is on the grid {_grid_text(grid)}; the checkpoint {self.source} "
+                    f"was trained on {_grid_text(trained.grid)}: use data of its grid"
+                )
+        if frames is not None and frames != num_frames:
+            raise CheckpointError(
+                f"{what} has {num_frames} input frames; the checkpoint {self.source} takes {frames}"
+            )
 
     def clip_settings(self, **overrides: Any):
         """The ``ClipSettings`` of the data config carried (grid, frames, spacing, ...; the
@@ -186,11 +205,11 @@ def load_network(path: str | Path | None, model_cfg: Any | None = None) -> Loade
     )
 
     if path is None:
-        return LoadedNetwork(build_official_architecture().eval(), None, "random")
+        return LoadedNetwork(build_official_architecture().eval(), None, "random", "(random init)")
     path = Path(path)
     fmt, obj = _open(path)
     if fmt == "official":
-        return LoadedNetwork(load_official_checkpoint(path), None, "official")
+        return LoadedNetwork(load_official_checkpoint(path), None, "official", str(path))
     carried = obj.get(CONFIG_KEY)
     state = {k[len("net.") :]: v for k, v in obj["state_dict"].items() if k.startswith("net.")}
     if model_cfg is None and carried is not None:
@@ -208,7 +227,7 @@ def load_network(path: str | Path | None, model_cfg: Any | None = None) -> Loade
         )
         raise CheckpointError(f"{path}: its weights do not fit {what}: {problems}{hint}")
     net.load_state_dict(state)
-    return LoadedNetwork(net.eval(), carried, "lightning")
+    return LoadedNetwork(net.eval(), carried, "lightning", str(path))
 
 
 def build_network(model_cfg: Any, path: str | Path | None = None) -> nn.Module:
@@ -281,6 +300,13 @@ def _differences(held: Any, asked: Any, limit: int = 3) -> str:
     keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
     items = [f"{k}={b.get(k)} (the file's: {a.get(k)})" for k in keys[:limit]]
     return f" ({', '.join(items)})" if items else ""
+
+
+def _grid_text(grid: Any) -> str:
+    return (
+        f"x {list(grid.x_range)} y {list(grid.y_range)} z {list(grid.z_range)} m at "
+        f"{list(grid.voxel_size)} m ({grid.H} x {grid.W} x {grid.Z} cells)"
+    )
 
 
 def _target_name(model_cfg: Any) -> str:

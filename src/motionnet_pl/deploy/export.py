@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -48,10 +49,11 @@ def example_input(
     size: int = DEFAULT_CLIP.grid.H,
     batch: int = 1,
     seed: int = 0,
+    width: int | None = None,
 ) -> torch.Tensor:
-    """A random occupancy ``bev [batch, T, Z, size, size]`` (about 1 % of voxels set)."""
+    """A random occupancy ``bev [batch, T, Z, size, width or size]`` (about 1 % of voxels set)."""
     gen = torch.Generator().manual_seed(seed)
-    shape = (batch, num_frames, height_bins, size, size)
+    shape = (batch, num_frames, height_bins, size, size if width is None else width)
     return (torch.rand(shape, generator=gen) < 0.01).float()
 
 
@@ -156,6 +158,25 @@ def load_network(ckpt: str | None) -> nn.Module:
     return load(ckpt).net
 
 
+def export_shape(loaded: Any, grid: int | None) -> tuple[int, int, int, int]:
+    """``(T, Z, H, W)`` of the example input: the grid the checkpoint carries (``grid``, the
+    side in cells, must then be its own), else the network's frames and height bins on a
+    ``grid`` x ``grid`` crop (default the release's)."""
+    from motionnet_pl.checkpoints.loader import CheckpointError
+
+    if (loaded.config or {}).get("data"):
+        shape = loaded.clip_settings().shape
+        if grid is not None and grid != shape[2]:
+            raise CheckpointError(
+                f"--grid {grid}: the checkpoint {loaded.source} was trained on a "
+                f"{shape[2]} x {shape[3]} grid; leave --grid out to export at its grid"
+            )
+        return shape
+    backbone = loaded.net.backbone
+    size = DEFAULT_CLIP.grid.H if grid is None else grid
+    return (backbone.num_frames, backbone.in_channels, size, size)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = ArgumentParser(prog="motionnet-export", description=__doc__.split("\n\n")[0])
     src = p.add_mutually_exclusive_group(required=True)
@@ -164,7 +185,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=FORMATS, default="onnx")
     p.add_argument("--out", required=True, help="output file (.onnx or .pt)")
     p.add_argument(
-        "--grid", type=int, default=DEFAULT_CLIP.grid.H, help="H = W of the example input, cells"
+        "--grid",
+        type=int,
+        default=None,
+        help="H = W of the example input, cells (default: the checkpoint's grid, else 256)",
     )
     p.add_argument("--no-fold-bn", action="store_true", help="export BatchNorm as it is")
     p.add_argument("--atol", type=float, default=DEFAULT_ATOL, help="check tolerance")
@@ -173,11 +197,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 @friendly_errors
 def main(argv: list[str] | None = None) -> int:
+    from motionnet_pl.checkpoints.loader import load_network as load
+
     args = build_parser().parse_args(argv)
-    net = load_network(None if args.random_init else args.ckpt)
-    backbone = net.backbone
-    example = example_input(backbone.num_frames, backbone.in_channels, args.grid)
-    diffs = export(net, args.out, args.format, example, not args.no_fold_bn, args.atol)
+    loaded = load(None if args.random_init else args.ckpt)
+    frames, bins, height, width = export_shape(loaded, args.grid)
+    example = example_input(frames, bins, height, width=width)
+    diffs = export(loaded.net, args.out, args.format, example, not args.no_fold_bn, args.atol)
     worst = ", ".join(f"{k} {v:.2e}" for k, v in diffs.items())
     print(f"wrote {args.out} ({args.format}); max |exported - eager|: {worst}")
     return 0

@@ -139,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 @friendly_errors
 def main(argv: list[str] | None = None) -> int:
-    from motionnet_pl.checkpoints.loader import load_network
+    from motionnet_pl.checkpoints.loader import CheckpointError, load_network
     from motionnet_pl.data.nuscenes import NuScenesReader
 
     parser = build_parser()
@@ -154,6 +154,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.half_extent is not None:
         half = float(args.half_extent)
         carried = loaded.clip_settings().grid
+        if (loaded.config or {}).get("data") and (carried.x_range, carried.y_range) != (
+            (-half, half),
+            (-half, half),
+        ):
+            raise CheckpointError(
+                f"--half-extent {half:g}: the checkpoint {args.ckpt} was trained on the crop "
+                f"x {list(carried.x_range)} y {list(carried.y_range)} m; leave it out to "
+                "predict on its grid"
+            )
         overrides["grid"] = dataclasses.replace(
             carried, x_range=(-half, half), y_range=(-half, half)
         )

@@ -14,9 +14,10 @@ from motionnet_pl.vis.bev import batch_panels, class_map, draw_bev
 
 
 # --------------------------------------------------------------------------- scene animations
-def _load_net(ckpt: str | None):
+def _load_net(ckpt: str | None, grid: Grid, num_frames: int, cache_dir: str | Path):
     """``bev -> (cls logits, jitter-suppressed absolute displacement)`` with the network of
-    ``ckpt`` and the jitter suppression it carries (``checkpoints.load_network``), or None."""
+    ``ckpt`` and the jitter suppression it carries (``checkpoints.load_network``), or None.
+    A checkpoint of another grid or frame count than the cache's is refused in one line."""
     if ckpt is None:
         return None
     import torch
@@ -25,6 +26,7 @@ def _load_net(ckpt: str | None):
     from motionnet_pl.models.postprocess import suppress_jitter
 
     loaded = load_network(ckpt)
+    loaded.check_input(grid, num_frames, f"the cache {cache_dir}")
     jitter = loaded.jitter().as_kwargs()
 
     def predict(bev: torch.Tensor):
@@ -72,7 +74,7 @@ def animate_scene(
     if not indices:
         raise ValueError(f"{cache_dir}: no clips of scene {scene!r} in {split}; have {scenes}")
     indices = indices[:limit] if limit else indices
-    predict = _load_net(ckpt)
+    predict = _load_net(ckpt, grid, int(manifest["config"]["num_frames"]), cache_dir)
 
     fig = plt.figure(figsize=(8.0 if predict else 4.0, 4.0), dpi=dpi)
     writer = (
