@@ -109,8 +109,23 @@ CELLS: list[tuple[str, str]] = [
         "print(parent, [c.data.tags['row'] for c in children])",
     ),
     (
+        "md",
+        "## A run's model from Python\n\n"
+        "`motionnet_pl.deploy.api.load` rebuilds a run's network from its logged model (the "
+        "config and weights it carries, the one loader of `checkpoints.load_network`) and "
+        "predicts on a cache, a clip (`predict(bev)`) or a stream of sweeps (`predict_stream`).",
+    ),
+    (
         "code",
-        "result = report_sweep(client, parent, HOME / 'walkthrough_report', log=False)\n"
+        "from motionnet_pl.deploy.api import load\n\n"
+        "model = load(run_id=children[0].info.run_id, tracking_uri=uri)\n"
+        "pred = next(model.predict_cache(cfg.data.cache_dir, split='test'))\n"
+        "print(pred.clip_id, tuple(pred.cls.shape), tuple(pred.disp.shape))\n"
+        "print('moving cells:', int(pred.state.sum()), 'of', pred.state.numel())",
+    ),
+    (
+        "code",
+        "result = report_sweep(client, parent, HOME / 'walkthrough_report', log=False, networks=True)\n"
         "display(Markdown(result['table']))\n"
         "display(Image(filename=str(result['paths']['png'])))",
     ),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import sys
 
@@ -54,3 +55,9 @@ def test_the_walkthrough_runs_top_to_bottom(sweep, venv_kernel, tmp_path, monkey
     text = "".join(o.get("data", {}).get("text/markdown", "") for o in outputs)
     assert "| seed=1 |" in text and "| seed=2 |" in text
     assert (home / "walkthrough_report" / "report.md").is_file()
+    # The Python API on a run's logged model, and the report's networks by the one loader.
+    printed = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
+    assert "(1, 64, 64) (1, 20, 2, 64, 64)" in printed and "moving cells:" in printed
+    with (home / "walkthrough_report" / "report.csv").open() as fh:
+        backbones = [r["backbone"] for r in csv.DictReader(fh) if r["source"] == "ours"]
+    assert backbones == ["STPN", "STPN"]

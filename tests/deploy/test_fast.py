@@ -219,3 +219,79 @@ def test_compiled_path_freezes_weights_into_fused_onednn_convs():
         fast(bev)
     names = {e.name for e in prof.events()}
     assert any("_convolution_pointwise" in n for n in names), sorted(names)
+
+
+# ----------------------------------------------------------------- every backbone of conf/model
+from tests.checkpoints.test_backbone_checkpoints import (  # noqa: E402
+    CHOICES,
+    SMALL,
+    backbone_config,
+    example_backbone,  # noqa: F401 - the fixture
+)
+
+
+def _backbone_network(choice: str) -> nn.Module:
+    """``choice``'s network (32 x 32 grid) with random BatchNorm statistics and affines."""
+    from motionnet_pl.builders import build_module
+
+    torch.manual_seed(0)
+    net = build_module(backbone_config(choice, *SMALL)).net
+    for m in net.modules():
+        if isinstance(m, nn.modules.batchnorm._BatchNorm):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.1, 0.1)
+    return net.eval()
+
+
+def _assert_outputs_close(got: MotionNetOutput, want: MotionNetOutput, atol: float = 1e-4):
+    for field in ("disp", "cls", "state"):
+        assert (getattr(got, field) - getattr(want, field)).abs().max().item() <= atol, field
+
+
+@pytest.mark.usefixtures("example_backbone")
+@pytest.mark.parametrize("choice", CHOICES)
+def test_every_backbone_is_folded_and_runs_as_eager(choice):
+    from motionnet_pl.models.postprocess import JitterSettings
+
+    net = _backbone_network(choice)
+    bev = random_bev(density=0.1)
+    with torch.no_grad():
+        want = net(bev)
+    fast = compile_for_inference(net, compile=False)  # folded, channels-last
+    assert count_batchnorm(fast.module) == 0 and count_batchnorm(net) > 0
+    _assert_outputs_close(fast(bev), want)
+    disp, cls, _ = fast.postprocessed(JitterSettings())(bev)
+    expected = suppress_jitter(want.absolute_disp(), want.cls, want.state)
+    assert (disp - expected).abs().max().item() <= 1e-3 and torch.equal(cls, want.cls.argmax(1))
+
+
+@pytest.mark.slow  # one compile per backbone
+@pytest.mark.usefixtures("example_backbone")
+@pytest.mark.parametrize("choice", CHOICES)
+def test_every_backbone_compiles_and_runs_as_eager(choice):
+    net = _backbone_network(choice)
+    bev = random_bev(density=0.1)
+    with torch.no_grad():
+        want = net(bev)
+    _assert_outputs_close(compile_for_inference(net, compile=True)(bev), want)
+
+
+def test_what_cannot_be_folded_is_left_as_it_is():
+    torch.manual_seed(0)
+    net = nn.Sequential(
+        nn.Conv2d(2, 3, 1), nn.BatchNorm2d(3), nn.ReLU(), nn.BatchNorm2d(3), nn.Conv2d(3, 3, 1)
+    )
+    for m in net.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+    net.eval()
+    folded = fold_batchnorm(net)
+    kinds = [type(m).__name__ for m in folded]
+    assert kinds == ["Conv2d", "Identity", "ReLU", "BatchNorm2d", "Conv2d"]  # no conv before it
+    x = torch.randn(2, 2, 4, 4)
+    with torch.no_grad():
+        torch.testing.assert_close(folded(x), net(x), rtol=1e-5, atol=1e-6)
+    assert count_batchnorm(net) == 2  # the original untouched

@@ -84,3 +84,63 @@ def test_a_registry_name_is_checked_with_the_config():
         validate_config(compose_train("registered_model_name=a/b"))
     with pytest.raises(ConfigError, match=r"registered_model_name='x': expected log_mlflow_mo"):
         validate_config(compose_train("registered_model_name=x", "log_mlflow_model=false"))
+
+
+@pytest.mark.slow  # starts an MLflow model server
+def test_mlflow_models_serve_answers_with_the_eager_outputs(tmp_path):
+    """``mlflow models serve`` (loopback, a free port, this environment) of a logged model
+    answers ``/invocations`` with the packed outputs of the eager network."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    import urllib.error
+    import urllib.request
+    from pathlib import Path
+
+    import numpy as np
+
+    from tests.helpers import free_port
+
+    store, logger = _logger(tmp_path)
+    net = random_bn_model(0)
+    uri = log_mlflow_model(logger, net, SHAPE, tmp_path / "out", checkpoint_config(compose_train()))
+    port = free_port()
+    bin_dir = Path(sys.executable).parent  # mlflow starts uvicorn of this environment
+    env = {**os.environ, "MLFLOW_TRACKING_URI": store}
+    env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
+    command = [str(bin_dir / "mlflow"), "models", "serve", "-m", uri]
+    command += ["--env-manager", "local", "-h", "127.0.0.1", "-p", str(port)]
+    log = (tmp_path / "serve.log").open("w")
+    server = subprocess.Popen(
+        command, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+    )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 180
+        while True:
+            assert server.poll() is None, (tmp_path / "serve.log").read_text()[-3000:]
+            try:
+                with urllib.request.urlopen(f"{base}/ping", timeout=2):
+                    break
+            except (urllib.error.URLError, OSError):
+                assert time.monotonic() < deadline, "the model server did not start"
+                time.sleep(1.0)
+        bev = random_bev(size=16, density=0.1)
+        request = urllib.request.Request(
+            f"{base}/invocations",
+            data=json.dumps({"inputs": bev.numpy().tolist()}).encode(),
+            headers={"Content-Type": "application/json"},
+        )
+        with urllib.request.urlopen(request, timeout=60) as response:
+            answer = np.asarray(json.loads(response.read())["predictions"], dtype=np.float32)
+    finally:
+        os.killpg(server.pid, signal.SIGTERM)  # the server and its workers, ours alone
+        server.wait(timeout=30)
+        log.close()
+    with torch.no_grad():
+        want = PackedMotionNet(net).eval()(bev).numpy()
+    assert answer.shape == want.shape == (1, 2 * 20 + 7, 16, 16)
+    np.testing.assert_allclose(answer, want, rtol=1e-5, atol=1e-5)

@@ -107,3 +107,38 @@ def test_cli_names_a_missing_experiment_and_store(store, tmp_path, capsys):
     missing = f"sqlite:///{tmp}/missing.db"
     assert main(["--tracking-uri", missing, "--experiment", "x", "--out", str(tmp_path)]) == 2
     assert "missing.db" in capsys.readouterr().err
+
+
+def test_with_networks_each_runs_model_is_loaded_by_the_one_loader(store, tmp_path):
+    """``--networks``: report.csv names each run's backbone and parameter count, from the
+    network ``checkpoints.load_network`` rebuilds from the run's checkpoint; blank without."""
+    import torch
+
+    from motionnet_pl.builders import build_module
+    from motionnet_pl.checkpoints.loader import CONFIG_KEY, checkpoint_config
+    from motionnet_pl.tracking.report import child_runs
+    from tests.helpers import compose_train
+
+    client, uri, parent, _ = store
+    (first,) = [r for r in child_runs(client, parent) if r.data.tags["row"] == "lr=1"]
+    cfg = compose_train("model=lstm", "data.grid.x_range=[-4,4]", "data.grid.y_range=[-4,4]")
+    net = build_module(cfg).net
+    path = tmp_path / "epoch000.ckpt"
+    state = {f"net.{k}": v for k, v in net.state_dict().items()}
+    torch.save({"state_dict": state, CONFIG_KEY: checkpoint_config(cfg)}, path)
+    client.log_artifact(first.info.run_id, str(path), "checkpoints")
+    out = tmp_path / "out"
+    assert (
+        main(
+            ["--tracking-uri", uri, "--parent", parent, "--out", str(out), "--no-log", "--networks"]
+        )
+        == 0
+    )
+    with (out / "report.csv").open() as fh:
+        records = list(csv.DictReader(fh))
+    assert [(r["method"], r["backbone"]) for r in records] == [
+        ("lr=1", type(net.backbone).__name__),
+        ("lr=2", ""),  # no model, no checkpoint
+        ("MotionNet (paper)", ""),
+    ]
+    assert int(records[0]["parameters"]) == sum(p.numel() for p in net.parameters())

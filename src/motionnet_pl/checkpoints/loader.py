@@ -223,7 +223,10 @@ def load_network(path: str | Path | None, model_cfg: Any | None = None) -> Loade
         hint = (
             ""
             if carried is not None or model_cfg is not None
-            else " (the file holds no config, an older checkpoint: pass its model config)"
+            else (
+                " (the file holds no config, an older checkpoint: give the model it was "
+                "trained with, motionnet-eval model=... or load_network(path, model_cfg))"
+            )
         )
         raise CheckpointError(f"{path}: its weights do not fit {what}: {problems}{hint}")
     net.load_state_dict(state)

@@ -72,8 +72,10 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
 
     A pair is a module holding a ``conv`` (Conv2d / Conv3d) and a ``bn`` (BatchNorm2d / 3d)
     attribute whose forward is ``act(bn(conv(x)))``, as ``ConvBnReLU2d`` and
-    ``TemporalConvBnReLU`` of ``motionnet_pl.models.blocks`` (STPN and heads); ``bn`` becomes an
-    ``nn.Identity``. Returns the copy; ``model`` itself is left unchanged.
+    ``TemporalConvBnReLU`` of ``motionnet_pl.models.blocks`` (STPN, LSTM and heads), or a conv
+    followed by its BatchNorm in an ``nn.Sequential`` (as plugin backbones write them); ``bn``
+    becomes an ``nn.Identity``. Any other BatchNorm is left as it is. Returns the copy;
+    ``model`` itself is left unchanged.
     """
     folded = copy.deepcopy(model).eval()
     for module in folded.modules():
@@ -81,6 +83,11 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
         if type(conv) in _CONV_BN and isinstance(bn, _CONV_BN[type(conv)]):
             module.conv = fold_conv_bn(conv, bn)
             module.bn = nn.Identity()
+        if type(module) is nn.Sequential:  # its forward is its children in order
+            children = list(module)
+            for i, (conv, bn) in enumerate(zip(children, children[1:], strict=False)):
+                if type(conv) in _CONV_BN and isinstance(bn, _CONV_BN[type(conv)]):
+                    module[i], module[i + 1] = fold_conv_bn(conv, bn), nn.Identity()
     return folded
 
 

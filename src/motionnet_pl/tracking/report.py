@@ -108,18 +108,43 @@ def sweep_rows(runs: list[Any]) -> tuple[dict[str, dict[str, float]], list[dict[
     return rows, records
 
 
+def run_network(client: Any, run_id: str) -> dict[str, Any]:
+    """``{"backbone": class name, "parameters": count}`` of the network run ``run_id`` logged
+    (its model or checkpoint, rebuilt by ``checkpoints.load_network``); ``{}`` for a run
+    without one."""
+    import tempfile
+
+    from motionnet_pl.checkpoints.loader import load_network
+    from motionnet_pl.errors import UserError
+    from motionnet_pl.tracking.model import run_model_checkpoint
+
+    with tempfile.TemporaryDirectory(prefix="motionnet-report-") as tmp:
+        try:
+            path, _ = run_model_checkpoint(client.tracking_uri, run_id, tmp)
+            net = load_network(path).net
+        except UserError:
+            return {}
+    backbone = getattr(net, "backbone", net)
+    return {
+        "backbone": type(backbone).__name__,
+        "parameters": sum(p.numel() for p in net.parameters()),
+    }
+
+
 def write_csv(rows: dict[str, dict[str, float]], records: list[dict], path: Path) -> Path:
-    """CSV: method, source, run id, then every metric (metres, fractions, seconds; empty = NaN)."""
+    """CSV: method, source, run id, every metric (metres, fractions, seconds; empty = NaN),
+    then the run's backbone and parameter count when the records have them (``run_network``)."""
     keys = [*METRIC_KEYS, "s_per_clip"]
     with path.open("w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["method", "source", "run_id", *keys])
+        writer.writerow(["method", "source", "run_id", *keys, "backbone", "parameters"])
         for rec in records:
             values = rows[rec["method"]]
             cells = [values.get(k, NAN) for k in keys]
             writer.writerow(
                 [rec["method"], rec["source"], rec["run_id"]]
                 + ["" if math.isnan(v) else f"{v:.6g}" for v in cells]
+                + [rec.get("backbone", ""), rec.get("parameters", "")]
             )
     return path
 
@@ -171,8 +196,12 @@ def write_report(
     }
 
 
-def report_sweep(client: Any, parent_id: str, out_dir: str | Path, log: bool = True) -> dict:
-    """The report of the children of ``parent_id``, written to ``out_dir`` and logged to it.
+def report_sweep(
+    client: Any, parent_id: str, out_dir: str | Path, log: bool = True, networks: bool = False
+) -> dict:
+    """The report of the children of ``parent_id``, written to ``out_dir`` and logged to it;
+    ``networks``: each run's records also name its backbone and parameter count
+    (``run_network``: its logged model, loaded).
 
     Returns ``{"rows", "records", "paths", "table"}``.
     """
@@ -180,6 +209,10 @@ def report_sweep(client: Any, parent_id: str, out_dir: str | Path, log: bool = T
     if not runs:
         raise ValueError(f"--parent {parent_id}: that run has no child runs")
     rows, records = sweep_rows(runs)
+    if networks:
+        for rec in records:
+            if rec["source"] == "ours":
+                rec.update(run_network(client, rec["run_id"]))
     paths = write_report(rows, records, out_dir)
     if log:
         for path in paths.values():
@@ -194,6 +227,11 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--parent", help="the sweep's parent run id")
     p.add_argument("--out", required=True, help="folder for report.md, report.csv, report.png")
     p.add_argument("--no-log", action="store_true", help="do not upload to the parent run")
+    p.add_argument(
+        "--networks",
+        action="store_true",
+        help="load each run's logged model: its backbone and parameter count in report.csv",
+    )
     return p
 
 
@@ -219,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         check_tracking_uri(args.tracking_uri)
         client = MlflowClient(tracking_uri=args.tracking_uri)
         parent = args.parent or latest_parent(client, args.experiment)
-        result = report_sweep(client, parent, args.out, log=not args.no_log)
+        result = report_sweep(client, parent, args.out, log=not args.no_log, networks=args.networks)
     except MlflowException as err:  # the store answered with an error: not a bug of ours
         raise TrackingError(f"--tracking-uri {args.tracking_uri}: {err}") from err
     print(result["table"])
