@@ -1,4 +1,5 @@
-# motionnet-eval: evaluate a checkpoint (ours, or the authors' release) on the test split.
+# motionnet-eval: evaluate a checkpoint (ours, or the authors' release), or an MLflow run's logged
+# model (run_id=...), on the test split, as a new MLflow run tagged with the source run's id.
 defaults:
   - _self_
   - data: synthetic

@@ -180,7 +180,8 @@ def test_a_checkpoint_of_another_architecture_is_named_before_anything_is_built(
         check_fits(path, stpn.model)
     message = str(info.value)
     assert message.startswith(
-        f"{path} holds motionnet_pl.models.motionnet.MotionNet with backbone "
+        f"{path}: a checkpoint of another architecture: it holds "
+        "motionnet_pl.models.motionnet.MotionNet with backbone "
         "motionnet_pl.models.backbones.lstm."
     )
     assert "trained on x [-4, 4] y [-4, 4] m; the config asks for" in message
@@ -188,14 +189,17 @@ def test_a_checkpoint_of_another_architecture_is_named_before_anything_is_built(
     assert "missing" in message and "\n" not in message
     old = tmp_path / "old.ckpt"
     torch.save({"state_dict": state}, old)
-    with pytest.raises(CheckpointError, match=r"old.ckpt holds no config \(an older checkpoint\)"):
+    with pytest.raises(
+        CheckpointError,
+        match=r"old.ckpt: a checkpoint of another .* holds no config \(an older checkpoint\)",
+    ):
         check_fits(old, stpn.model)
 
     # The eval app: one line, exit 2, before any run or data (no MLflow store, no cache).
     home = tmp_path / "home"
     argv = ["motionnet-eval", f"ckpt_path={path}", "model=motionnet", "print_config=false"]
     code, _, err = run_main(monkeypatch, capsys, eval_app.main, argv, home=home)
-    assert code == 2 and err.count("\n") == 1 and f"error: {path} holds" in err, err
+    assert code == 2 and err.count("\n") == 1 and f"error: {path}: a checkpoint of another" in err
     assert not list(home.rglob("mlflow.db")) and not (home / "data_cache").exists()
 
 

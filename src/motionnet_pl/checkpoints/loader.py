@@ -284,8 +284,8 @@ def check_fits(path: str | Path, model_cfg: Any, fmt: str = "auto") -> None:
     carried = (obj.get(CONFIG_KEY) or {}).get("model") if found == "lightning" else None
     diffs = _differences(carried, model_cfg) if carried else ""
     raise CheckpointError(
-        f"{path} holds {describe_checkpoint(obj)}; the config asks for "
-        f"{_target_name(model_cfg)}{diffs}: {problems}"
+        f"{path}: a checkpoint of another architecture: it holds {describe_checkpoint(obj)}; "
+        f"the config asks for {_target_name(model_cfg)}{diffs}: {problems}"
     )
 
 

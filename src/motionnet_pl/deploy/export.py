@@ -158,15 +158,19 @@ def load_network(ckpt: str | None) -> nn.Module:
     return load(ckpt).net
 
 
+class GivenSide(int):
+    """``--grid`` as the command line gave it (the default is a plain ``int``)."""
+
+
 def export_shape(loaded: Any, grid: int | None) -> tuple[int, int, int, int]:
-    """``(T, Z, H, W)`` of the example input: the grid the checkpoint carries (``grid``, the
-    side in cells, must then be its own), else the network's frames and height bins on a
-    ``grid`` x ``grid`` crop (default the release's)."""
+    """``(T, Z, H, W)`` of the example input: the grid the checkpoint carries (a ``grid`` the
+    command line gives, ``GivenSide``, must then be its side in cells), else the network's
+    frames and height bins on a ``grid`` x ``grid`` crop (None: the release's)."""
     from motionnet_pl.checkpoints.loader import CheckpointError
 
     if (loaded.config or {}).get("data"):
         shape = loaded.clip_settings().shape
-        if grid is not None and grid != shape[2]:
+        if isinstance(grid, GivenSide) and grid != shape[2]:
             raise CheckpointError(
                 f"--grid {grid}: the checkpoint {loaded.source} was trained on a "
                 f"{shape[2]} x {shape[3]} grid; leave --grid out to export at its grid"
@@ -186,9 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output file (.onnx or .pt)")
     p.add_argument(
         "--grid",
-        type=int,
-        default=None,
-        help="H = W of the example input, cells (default: the checkpoint's grid, else 256)",
+        type=GivenSide,
+        default=DEFAULT_CLIP.grid.H,
+        help="H = W of the example input, cells (a checkpoint's own grid when it carries one)",
     )
     p.add_argument("--no-fold-bn", action="store_true", help="export BatchNorm as it is")
     p.add_argument("--atol", type=float, default=DEFAULT_ATOL, help="check tolerance")
