@@ -15,19 +15,26 @@ from tests.helpers import compose_train, random_bev, random_bn_model
 SHAPE = (5, 13, 16, 16)  # T, Z, H, W of one clip: the release network on a 16 x 16 crop
 
 
-def _logger(tmp_path, name: str = "models"):
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> str:
+    """One SQLite store for the module (creating one is the slow part); each test its own
+    experiment in it."""
+    return f"sqlite:///{tmp_path_factory.mktemp('store')}/mlflow.db"
+
+
+def _logger(store: str, tmp_path):
     from lightning.pytorch.loggers import MLFlowLogger
 
-    store = f"sqlite:///{tmp_path}/mlflow.db"
+    name = f"models-{tmp_path.name}"
     logger = MLFlowLogger(name, tracking_uri=store, artifact_location=str(tmp_path / "art"))
     return store, logger
 
 
-def test_the_model_is_the_runs_logged_model_registered_with_its_checkpoint(tmp_path):
+def test_the_model_is_the_runs_logged_model_registered_with_its_checkpoint(store, tmp_path):
     from mlflow.pytorch import load_model
     from mlflow.tracking import MlflowClient
 
-    store, logger = _logger(tmp_path)
+    store, logger = _logger(store, tmp_path)
     net = random_bn_model(0)
     config = checkpoint_config(compose_train())
     uri = log_mlflow_model(logger, net, SHAPE, tmp_path / "out", config, "motionnet-test")
@@ -55,10 +62,10 @@ def test_the_model_is_the_runs_logged_model_registered_with_its_checkpoint(tmp_p
         torch.testing.assert_close(getattr(again, field), getattr(want, field))
 
 
-def test_a_run_without_a_model_gives_its_checkpoint_artifact_or_one_line(tmp_path):
+def test_a_run_without_a_model_gives_its_checkpoint_artifact_or_one_line(store, tmp_path):
     from mlflow.tracking import MlflowClient
 
-    store, logger = _logger(tmp_path)
+    store, logger = _logger(store, tmp_path)
     client = MlflowClient(tracking_uri=store)
     with pytest.raises(TrackingError, match=r"no logged model with motionnet.ckpt and no chec"):
         run_model_checkpoint(store, logger.run_id, tmp_path / "a")
@@ -87,7 +94,7 @@ def test_a_registry_name_is_checked_with_the_config():
 
 
 @pytest.mark.slow  # starts an MLflow model server
-def test_mlflow_models_serve_answers_with_the_eager_outputs(tmp_path):
+def test_mlflow_models_serve_answers_with_the_eager_outputs(store, tmp_path):
     """``mlflow models serve`` (loopback, a free port, this environment) of a logged model
     answers ``/invocations`` with the packed outputs of the eager network."""
     import json
@@ -104,7 +111,7 @@ def test_mlflow_models_serve_answers_with_the_eager_outputs(tmp_path):
 
     from tests.helpers import free_port
 
-    store, logger = _logger(tmp_path)
+    store, logger = _logger(store, tmp_path)
     net = random_bn_model(0)
     uri = log_mlflow_model(logger, net, SHAPE, tmp_path / "out", checkpoint_config(compose_train()))
     port = free_port()
