@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -129,3 +130,31 @@ def test_int8_test_loop_metrics_within_one_percent_of_fp32(home, monkeypatch):
             same += int((want == got)[mask].sum())
             cells += int(mask.sum())
     assert cells > 0 and same >= 0.99 * cells, (same, cells)
+
+
+def test_predict_cli_int8_without_a_calibration_cache_is_one_line(mini_nuscenes, tmp_path):
+    from motionnet_pl.deploy import predict
+
+    argv = ["--root", str(mini_nuscenes.root), "--random-init", "--out", str(tmp_path / "p"),
+            "--half-extent", "4", "--precision", "int8"]  # fmt: skip
+    with pytest.raises(quantize.Int8Error, match="--calibration-cache DIR"):
+        predict.calibration_settings(None, None)
+    assert predict.main(argv) == 2
+    assert not (tmp_path / "p").exists()  # refused before anything is written
+
+
+@pytest.mark.slow
+@int8_here
+@pytest.mark.xdist_group("smoke_home")
+def test_predict_cli_int8_streams_a_scene_calibrated_on_the_cache(home, smoke_data, tmp_path):
+    from motionnet_pl.deploy import predict
+
+    ckpt = sorted(home.glob("runs/train/*/checkpoints/last.ckpt"))[0]
+    world = next(p for p in smoke_data.rglob("v1.0-*") if p.is_dir()).parent
+    cache = next(p.parent for p in smoke_data.rglob("manifest.json"))
+    out = tmp_path / "p"
+    argv = ["--root", str(world), "--ckpt", str(ckpt), "--out", str(out), "--max-sweeps", "4",
+            "--precision", "int8", "--calibration-cache", str(cache), "--no-video"]  # fmt: skip
+    assert predict.main(argv) == 0
+    with np.load(out / "predictions.npz", allow_pickle=False) as z:
+        assert z["cls"].shape[0] == 4

@@ -123,7 +123,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="crop half side, metres (default: the checkpoint's grid, else ClipSettings')",
     )
-    p.add_argument("--precision", choices=("fp32", "bf16"), default="bf16")
+    p.add_argument("--precision", choices=("fp32", "bf16", "int8"), default="bf16")
+    p.add_argument(
+        "--calibration-cache",
+        default=None,
+        help="int8: a preprocessed cache of the model's grid whose train clips calibrate it",
+    )
     p.add_argument("--no-compile", action="store_true", help="skip torch.compile")
     p.add_argument("--every", type=int, default=1, help="draw every n-th sweep into the GIF")
     p.add_argument("--fps", type=float, default=5.0)
@@ -135,6 +140,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="leave glibc malloc as it is (default: keep freed memory, utils.malloc)",
     )
     return p
+
+
+def calibration_settings(cache_dir: str | None, settings) -> dict:
+    """``compile_for_inference`` arguments of ``--precision int8``: the first train clips of
+    ``cache_dir`` and the input shape they must have (the model's grid and frames)."""
+    from motionnet_pl.data.dataset import ClipDataset
+    from motionnet_pl.deploy.quantize import CALIBRATION_CLIPS, Int8Error
+
+    if not cache_dir:
+        raise Int8Error(
+            "--precision int8 needs --calibration-cache DIR: a preprocessed cache of the "
+            "model's grid whose train clips calibrate it (or use --precision bf16)"
+        )
+    train = ClipDataset(cache_dir, "train", clips="keyframes", limit=CALIBRATION_CLIPS)
+    grid = settings.grid
+    return {
+        "calibration": ({"bev": item["bev"][None], "clip_id": item["clip_id"]} for item in
+                        (train[i] for i in range(len(train)))),
+        "input_shape": (settings.num_frames, grid.Z, grid.H, grid.W),
+    }  # fmt: skip
 
 
 @friendly_errors
@@ -171,12 +196,10 @@ def main(argv: list[str] | None = None) -> int:
     if not args.release_memory:
         # The same buffers every sweep: keep them instead of page-faulting them in again.
         keep_freed_memory()
-    predictor = StreamingPredictor(
-        net,
-        settings,
-        postprocess=loaded.jitter(),
-        fast={"precision": args.precision, "compile": not args.no_compile},
-    )
+    fast = {"precision": args.precision, "compile": not args.no_compile}
+    if args.precision == "int8":
+        fast.update(calibration_settings(args.calibration_cache, settings))
+    predictor = StreamingPredictor(net, settings, postprocess=loaded.jitter(), fast=fast)
     reader = NuScenesReader(args.root, args.version)
     tokens, preds = run_scene(predictor, reader, args.scene, args.max_sweeps)
     out = Path(args.out)
