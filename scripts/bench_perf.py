@@ -68,8 +68,8 @@ torch._dynamo.config.accumulated_recompile_limit = 4096
 
 SECTIONS = ("inference", "accuracy", "memory", "train", "loader", "streaming", "scaling", "gpu")
 OCCUPANCY = 0.008  # share of occupied voxels of a nuScenes sweep (SPEC section 7)
-WORLD = ROOT / "data_cache" / "synthetic" / "world_v2_s0_n8"
-LOADER_CACHE = ROOT / "data_cache" / "synthetic" / "world_v2_s0_n8_cache" / "f5_g16.0"
+WORLD = ROOT / "data_cache" / "synthetic" / "world_v3_s0_n8"
+LOADER_CACHE = ROOT / "data_cache" / "synthetic" / "world_v3_s0_n8_cache" / "f5_g16.0"
 
 EAGER: dict = dict(fold_bn=False, channels_last=False, compile=False, precision="fp32",
                    frame_by_frame=False)  # fmt: skip

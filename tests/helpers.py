@@ -76,7 +76,7 @@ def smoke_world_overrides(home: Path) -> list[str]:
     """Overrides that point any experiment at the smoke home's world and its settings (3 scenes
     of 3.5 s, the 64 x 64 crop, a border that leaves cells), so no other world is generated."""
     return [
-        f"data.root={home}/data_cache/synthetic/world_v2_s0_n3",
+        f"data.root={home}/data_cache/synthetic/world_v3_s0_n3",
         "data.synthetic.num_scenes=3",
         "data.synthetic.duration_s=3.5",
         "data.grid.x_range=[-8.0,8.0]",

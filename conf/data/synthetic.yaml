@@ -1,12 +1,13 @@
 # The built-in synthetic world, written in nuScenes format on first use, then preprocessed.
-# (v2: terrain, box jitter and behaviour of 2026-12; worlds of the older generator stay apart.)
+# (v3: signals, car following and turns of 2026-12; worlds of older generators stay apart.)
 _target_: motionnet_pl.data.datamodule.MotionNetDataModule
-root: ${paths.data_dir}/synthetic/world_v2_s${data.synthetic.seed}_n${data.synthetic.num_scenes}
+root: ${paths.data_dir}/synthetic/world_v3_s${data.synthetic.seed}_n${data.synthetic.num_scenes}
 cache_dir: ${data.root}_cache/f${data.num_frames}_g${data.grid.x_range[1]}
 synthetic:
   num_scenes: 12
   seed: 0
   duration_s: 20.0
+  splits: [0.7, 0.15, 0.15]  # shares of the scenes in train, val, test
   # What the world looks like (motionnet_pl.data.synth.config.WorldConfig). A world is written
   # once per data.root: change data.root too when changing these.
   world:

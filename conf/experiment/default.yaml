@@ -9,9 +9,11 @@ data:
     num_scenes: 8
     duration_s: 20.0
     workers: 2
+    # Two test scenes (5 / 1 / 2): the test table rests on twice the cells of one.
+    splits: [0.625, 0.125, 0.25]
     # Rare classes raised so that every class's test accuracy rests on a few hundred cells.
     world:
-      class_mix: {vehicle.bicycle: 5.0, human.pedestrian.adult: 2.5}
+      class_mix: {vehicle.bicycle: 6.5, human.pedestrian.adult: 4.0}
   grid:
     x_range: [-16.0, 16.0]
     y_range: [-16.0, 16.0]

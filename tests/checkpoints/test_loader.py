@@ -130,7 +130,7 @@ def test_eval_rebuilds_model_grid_and_world_from_the_checkpoint(tmp_path):
     cfg = compose_config("eval", f"ckpt_path={path}")
     assert apply_checkpoint_config(cfg, path, [f"ckpt_path={path}"])
     assert list(cfg.data.grid.x_range) == [-8.0, 8.0] and cfg.data.synthetic.num_scenes == 3
-    assert cfg.data.cache_dir.endswith("world_v2_s0_n3_cache/f5_g8.0")  # follows the world
+    assert cfg.data.cache_dir.endswith("world_v3_s0_n3_cache/f5_g8.0")  # follows the world
     assert "lstm" in cfg.model.backbone._target_.lower() and cfg.postprocess.min_norm == 0.3
     assert cfg.metrics.border == 2
 

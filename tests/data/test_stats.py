@@ -12,6 +12,7 @@ from motionnet_pl.data.stats import (
     dataset_stats,
     format_stats,
     point_stats,
+    static_model_row,
     static_model_stats,
 )
 from motionnet_pl.data.synth import generate_dataset
@@ -63,33 +64,44 @@ def tiny_world(tmp_path_factory):
     return root
 
 
-def test_static_model_errors_are_the_true_displacements_of_the_test_clips(tiny_world, tmp_path):
-    from motionnet_pl.data.dataset import ClipDataset
-
-    sm = static_model_stats(tiny_world, cache_dir=tmp_path / "cache")
-    data = ClipDataset(tmp_path / "cache", "test")
-    assert sm["clips"] == len(data) > 0 and sm["test_scenes"] == 1
-    # Recomputed from the clips: the 1 s displacement norm of moving, valid, non-empty cells
-    # of the 240 x 240 centre with norm < 5 m (slow).
+def _recomputed(data, border: int):
+    """(slow-cell errors, moving cells, evaluated cells, one-hot cells per class) of a clip
+    dataset: the 1 s displacement norm of moving, valid, non-empty cells ``border`` or more
+    cells from the edge with norm < 5 m (slow)."""
     slow, moving, cells = [], 0, 0
+    per_class = np.zeros(5, dtype=int)
     for i in range(len(data)):
         item = data[i]
         norm = np.linalg.norm(item["disp"].numpy(), axis=1)  # [F, H, W]
         centre = np.zeros(norm.shape[1:], dtype=bool)
-        centre[8:-8, 8:-8] = True
+        centre[border:-border, border:-border] = True
         region = item["non_empty"].numpy() & centre
         evaluated = region & item["valid"].numpy()[-1]
         not_static = ~(norm <= 0.01).all(axis=0)
         slow.append(norm[-1][evaluated & not_static & (norm[-1] < 5.0)])
         moving += int((item["state"].numpy().astype(bool) & region).sum())
         cells += int(region.sum())
-    slow = np.concatenate(slow)
-    assert len(slow) == sm["group_cells"]["slow"] > 0
-    assert sm["err_slow_mean"] == pytest.approx(slow.mean(), rel=1e-5)
-    assert sm["err_slow_median"] == pytest.approx(np.median(slow), rel=1e-5)
-    assert sm["err_static_mean"] == 0.0
-    assert sm["moving_cell_share"] == pytest.approx(moving / cells)
-    assert sum(sm["cells_per_class"].values()) <= cells
+        cat = item["cat"].numpy()
+        one_hot = region & (cat.max(axis=0) >= 1 - 1e-6)
+        per_class += np.bincount(cat.argmax(axis=0)[one_hot], minlength=5)
+    return np.concatenate(slow), moving, cells, per_class
+
+
+def test_static_model_errors_are_the_true_displacements_of_the_test_clips(tiny_world, tmp_path):
+    from motionnet_pl.data.dataset import ClipDataset
+
+    sm = static_model_stats(tiny_world, cache_dir=tmp_path / "cache")
+    data = ClipDataset(tmp_path / "cache", "test")
+    assert sm["clips"] == len(data) > 0 and sm["test_scenes"] == 1
+    # Recomputed from the clips on the 240 x 240 centre (border 8), and any other border.
+    for border, got in ((8, sm), (40, static_model_row(tmp_path / "cache", border=40))):
+        slow, moving, cells, per_class = _recomputed(data, border)
+        assert len(slow) == got["group_cells"]["slow"] > 0
+        assert got["err_slow_mean"] == pytest.approx(slow.mean(), rel=1e-5)
+        assert got["err_slow_median"] == pytest.approx(np.median(slow), rel=1e-5)
+        assert got["err_static_mean"] == 0.0
+        assert got["moving_cell_share"] == pytest.approx(moving / cells)
+        assert list(got["cells_per_class"].values()) == per_class.tolist()
 
 
 def test_stats_table_of_a_world_names_every_figure(tiny_world):

@@ -132,9 +132,9 @@ def test_keyframes_at_2hz_sweeps_at_20hz_and_sweeps_point_to_the_next_keyframe(w
         )
         if sd["is_key_frame"]:
             assert sd["timestamp"] == following["timestamp"]
-    # The ego moves at 0-15 m/s: at most 0.75 m between sweeps.
+    # The ego drives at most an arterial's 16 m/s: at most 0.8 m between sweeps.
     xy = np.array([ego[sd["ego_pose_token"]]["translation"][:2] for sd in sweeps])
-    assert np.max(np.linalg.norm(np.diff(xy, axis=0), axis=1)) <= 15.0 * 0.05 + 1e-6
+    assert np.max(np.linalg.norm(np.diff(xy, axis=0), axis=1)) <= 16.0 * 0.05 + 1e-6
 
 
 def test_annotation_chains_classes_and_counts(world):
@@ -412,18 +412,6 @@ def test_annotation_jitter_switch_gives_zero_steps_only_when_off(tmp_path):
     assert shares[False]["constant_size_share"] == 1.0
 
 
-def test_speed_profile_stops_creeps_and_starts_again():
-    from motionnet_pl.data.synth.world import DT, speed_profile
-
-    v = speed_profile(np.random.default_rng(5), 4000, (6.0, 10.0), p_stop=1.0, p_creep=1.0)
-    assert v.min() >= 0 and v.max() <= 10.0 + 1e-9
-    creeping = (v > 0.25) & (v < 1.25)
-    assert creeping.sum() * DT > 10.0  # creeping up queues for more than 10 s in 200 s
-    assert (v == 0).sum() * DT > 5.0  # and standing
-    assert (v > 6.0).sum() * DT > 15.0  # and driving again
-    assert np.all(np.abs(np.diff(v)) <= 2.5 * DT + 1e-9)  # no jumps beyond the braking rate
-
-
 def _scene_categories(world_cfg, seed=0):
     from motionnet_pl.data.synth.config import WorldConfig
     from motionnet_pl.data.synth.world import simulate_scene
@@ -432,20 +420,95 @@ def _scene_categories(world_cfg, seed=0):
     return scene, scene.agents.category
 
 
-def test_scenes_hold_crossing_pedestrians_moving_others_and_cyclists():
+@pytest.fixture(scope="module")
+def scenes():
+    """Two simulated 16 s scenes (no LiDAR): seed 6 waits at a red light, seed 7 turns right."""
+    from motionnet_pl.data.synth.world import simulate_scene
+
+    return [simulate_scene(np.random.default_rng(seed), 16.0) for seed in (6, 7)]
+
+
+def _moving_vehicles(scene) -> np.ndarray:
+    a = scene.agents
+    cars = [c.startswith("vehicle.") and c != "vehicle.bicycle" for c in a.category]
+    return np.nonzero(np.array(cars) & ~a.parked)[0]
+
+
+def test_traffic_stops_at_red_lines_queues_and_turns(scenes):
+    from motionnet_pl.data.synth.traffic import STOP_LINE
+    from motionnet_pl.data.synth.world import DT, LANES
+
+    at_line = queued = turning = creeping = 0
+    for scene in scenes:
+        a, cars = scene.agents, _moving_vehicles(scene)
+        # Standing with the front at a signal's stop line: only while that light is red (or
+        # in the second after it turns green, before the driver moves off).
+        for s_int, red in scene.meta["signals"]:
+            for d, direction in LANES:
+                for i in cars:
+                    x, y, _ = scene.road.pose(s_int - direction * (STOP_LINE + a.size[i, 1] / 2), d)
+                    there = (np.hypot(a.x[i] - x, a.y[i] - y) < 0.6) & (a.speed[i] == 0.0)
+                    if there.sum() * DT >= 2.0:
+                        at_line += 1
+                        recent = [red[max(k - 20, 0) : k + 1].any() for k in np.nonzero(there)[0]]
+                        assert all(recent)
+        # Queued: standing nose to tail behind another standing vehicle of the lane, at no
+        # less than the followers' minimum gap.
+        for k in range(0, a.x.shape[1], 20):
+            still = cars[a.speed[cars, k] == 0.0]
+            for i in still:
+                for j in still[still != i]:
+                    along = (a.x[j, k] - a.x[i, k]) * np.cos(a.yaw[i, k]) + (
+                        a.y[j, k] - a.y[i, k]) * np.sin(a.yaw[i, k])  # fmt: skip
+                    gap = along - (a.size[i, 1] + a.size[j, 1]) / 2
+                    side = np.hypot(a.x[j, k] - a.x[i, k], a.y[j, k] - a.y[i, k]) ** 2 - along**2
+                    if 0 < along and side < 0.5**2 and np.cos(a.yaw[i, k] - a.yaw[j, k]) > 0.99:
+                        assert gap >= 1.0 - 1e-6
+                        queued += gap < 3.0
+        rate = np.abs(np.diff(np.unwrap(a.yaw[cars], axis=1), axis=1)) / DT
+        turning += int(np.sum(rate.max(axis=1) > 0.4))  # 4 m/s on 6.5 m: 0.6 rad/s
+        creeping += int(np.sum((a.speed[cars] > 0.0) & (a.speed[cars] < 1.0)))
+    assert at_line > 0 and queued > 0 and turning > 0 and creeping > 0
+
+
+def test_the_ego_accelerates_brakes_stops_and_turns_right_by_a_right_angle(scenes):
+    from motionnet_pl.data.synth.world import DT, LANES
+
+    acc = np.concatenate([np.diff(s.ego_speed) / DT for s in scenes])
+    assert acc.max() > 0.5 and acc.min() < -1.0
+    assert any(np.sum(s.ego_speed == 0.0) * DT >= 1.0 for s in scenes)
+    turned = scenes[1]
+    p_turn = turned.meta["ego_turn"]
+    assert np.isfinite(p_turn)
+    # At the start the ego heads along the road; at the end, through the corner, the road's
+    # heading where the arc began minus 90 degrees (a right turn).
+    _, _, h0 = turned.road.pose(0.0, LANES[1][0])
+    _, _, h_turn = turned.road.pose(p_turn, LANES[1][0])
+    assert np.cos(turned.ego_yaw[0] - h0) == pytest.approx(1.0)
+    assert np.angle(np.exp(1j * (turned.ego_yaw[-1] - h_turn))) == pytest.approx(-np.pi / 2)
+
+
+def test_scenes_hold_cyclists_moving_others_standing_groups_and_crossings(scenes):
     from motionnet_pl.data.classes import OTHERS, category_to_class
 
-    counts = {"crossing": 0, "moving_others": 0, "cyclists": 0}
-    for seed in range(3):
-        scene, cats = _scene_categories(None, seed)
+    counts = {"cyclists": 0, "moving_others": 0, "standing_in_groups": 0, "crossing": 0}
+    for scene in scenes:
         a = scene.agents
         moved = np.hypot(a.x[:, -1] - a.x[:, 0], a.y[:, -1] - a.y[:, 0])
-        for i, c in enumerate(cats):
-            if category_to_class(c) == OTHERS and moved[i] > 5.0:
-                counts["moving_others"] += 1
-            if c == "vehicle.bicycle" and moved[i] > 5.0:
-                counts["cyclists"] += 1
-        counts["crossing"] += int(scene.meta.get("crossing", 0))
+        for i, c in enumerate(a.category):
+            counts["cyclists"] += c == "vehicle.bicycle" and moved[i] > 5.0
+            counts["moving_others"] += category_to_class(c) == OTHERS and moved[i] > 5.0
+        ped = np.array([c.startswith("human.pedestrian") for c in a.category])
+        # Standing: never farther than half a metre from the first place (people sway).
+        wander = np.hypot(a.x - a.x[:, :1], a.y - a.y[:, :1]).max(axis=1)
+        still = np.nonzero(ped & (wander < 0.5))[0]
+        xy = np.stack([a.x[still, 0], a.y[still, 0]], axis=1)
+        dist = np.linalg.norm(xy[:, None] - xy[None], axis=2) + np.eye(len(still)) * 1e9
+        counts["standing_in_groups"] += int(np.sum(dist.min(axis=1) < 1.8))
+        # Crossing: waiting at the kerb first, then walking.
+        counts["crossing"] += int(
+            np.sum(ped & (a.speed[:, 0] == 0.0) & (a.speed.max(axis=1) > 0.8))
+        )
     assert all(v > 0 for v in counts.values()), counts
 
 

@@ -61,6 +61,8 @@ class SyntheticSchema:
     seed: int
     duration_s: float = _f(gt=0)
     workers: int = _f(ge=1)
+    # Shares of the scenes in train, val and test (generate_dataset checks that they sum to 1).
+    splits: list[float] | None = _f(length=3, ge=0)
     # synth.config.WorldConfig as a dict; its keys, categories and weights are checked there.
     world: dict[str, Any] | None
 

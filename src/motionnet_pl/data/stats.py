@@ -172,12 +172,8 @@ def static_model_stats(
     (share of non-empty evaluated cells whose state is moving), ``cells_per_class`` (one-hot
     non-empty evaluated cells) and ``group_cells`` (cells per motion group).
     """
-    import torch
-
-    from motionnet_pl.data.dataset import ClipDataset
     from motionnet_pl.data.preprocess import preprocess
     from motionnet_pl.data.splits import resolve_splits
-    from motionnet_pl.evaluation.metrics import MotionNetMetrics
 
     test = resolve_splits(root, None).get("test", [])
     if max_test_scenes is not None:
@@ -188,32 +184,43 @@ def static_model_stats(
         out = Path(cache_dir) if cache_dir is not None else Path(tmp)
         preprocess(root, out, splits={"test": test}, workers=workers, progress=False,
                    version=version, on_error="raise")  # fmt: skip
-        data = ClipDataset(out, "test")
-        metric = MotionNetMetrics()
-        border = metric.border
-        moving = evaluated = 0
-        group = Counter()
-        cells = np.zeros(len(CLASS_NAMES), dtype=np.int64)
-        for i in range(len(data)):
-            item = data[i]
-            disp, valid, cat = item["disp"][None], item["valid"][None], item["cat"][None]
-            non_empty = item["non_empty"][None]
-            metric.update(torch.zeros_like(disp), cat, disp, valid, cat, non_empty)
-            h, w = non_empty.shape[1:]
-            region = torch.zeros((h, w), dtype=torch.bool)
-            region[border : h - border, border : w - border] = True
-            region &= item["non_empty"]
-            moving += int((item["state"].bool() & region).sum())
-            evaluated += int(region.sum())
-            one_hot = region & (item["cat"].max(dim=0).values >= 1 - 1e-6)
-            cells += np.bincount(item["cat"].argmax(dim=0)[one_hot].numpy(),
-                                 minlength=len(CLASS_NAMES))  # fmt: skip
-        row = {k: float(v) for k, v in metric.compute().items() if k.startswith("err_")}
-        for g in ("static", "slow", "fast"):
-            group[g] = int(sum(len(e) for e in getattr(metric, f"err_{g}")))
+        return {"test_scenes": len(test), **static_model_row(out, "test")}
+
+
+def static_model_row(cache_dir: str | Path, split: str = "test", border: int | None = None) -> dict:
+    """The Static Model row of the clips of ``split`` in a clip cache (any grid), moving-cell
+    share and one-hot cells per class, on cells ``border`` or more cells from the crop's edge
+    (default: ``MotionNetMetrics``'); the keys of ``static_model_stats`` but ``test_scenes``."""
+    import torch
+
+    from motionnet_pl.data.dataset import ClipDataset
+    from motionnet_pl.evaluation.metrics import MotionNetMetrics
+
+    data = ClipDataset(cache_dir, split)
+    metric = MotionNetMetrics() if border is None else MotionNetMetrics(border=border)
+    border = metric.border
+    moving = evaluated = 0
+    group = Counter()
+    cells = np.zeros(len(CLASS_NAMES), dtype=np.int64)
+    for i in range(len(data)):
+        item = data[i]
+        disp, valid, cat = item["disp"][None], item["valid"][None], item["cat"][None]
+        non_empty = item["non_empty"][None]
+        metric.update(torch.zeros_like(disp), cat, disp, valid, cat, non_empty)
+        h, w = non_empty.shape[1:]
+        region = torch.zeros((h, w), dtype=torch.bool)
+        region[border : h - border, border : w - border] = True
+        region &= item["non_empty"]
+        moving += int((item["state"].bool() & region).sum())
+        evaluated += int(region.sum())
+        one_hot = region & (item["cat"].max(dim=0).values >= 1 - 1e-6)
+        cells += np.bincount(item["cat"].argmax(dim=0)[one_hot].numpy(),
+                             minlength=len(CLASS_NAMES))  # fmt: skip
+    row = {k: float(v) for k, v in metric.compute().items() if k.startswith("err_")}
+    for g in ("static", "slow", "fast"):
+        group[g] = int(sum(len(e) for e in getattr(metric, f"err_{g}")))
     return {
         "clips": len(data),
-        "test_scenes": len(test),
         **row,
         "moving_cell_share": moving / evaluated if evaluated else np.nan,
         "cells_per_class": {CLASS_NAMES[c]: int(cells[c]) for c in range(len(CLASS_NAMES))},

@@ -2,7 +2,8 @@
 
 ``generate_dataset(root, num_scenes, ..., world=...)`` (see ``writer``) is the entry point;
 ``config`` holds the world settings (labelling jitter, class mix), ``world`` simulates a scene
-on the ground of ``terrain``, ``lidar`` casts its sweeps.
+on the ground of ``terrain`` with the signals and car following of ``traffic``, ``lidar`` casts
+its sweeps.
 """
 
 from motionnet_pl.data.synth.writer import generate_dataset

@@ -25,7 +25,7 @@ class AnnotationJitter:
     """
 
     enabled: bool = True
-    xy: float = 0.04
+    xy: float = 0.05
     z: float = 0.02
     yaw: float = 0.4
     size: float = 0.005

@@ -11,10 +11,12 @@ The cross-section, in metres of ``|d|``:
 lanes at 1.75 and 5.25, bike lane 6.9, parking 8.6, kerb 9.8, sidewalk to 13.8, buildings
 from 15.0 on (farther in open streets). The ground (``terrain``) is crowned, kerbed and rolling.
 
-Behaviour: lane queues stop, creep and start again (``speed_profile``), some outer-lane vehicles
-turn into side streets at walking pace, cyclists ride the bike lanes, pedestrians walk the
-sidewalks, stand in groups and cross at side streets. ``WorldConfig.class_mix`` scales how often
-each category is placed.
+Behaviour (``traffic``): the drivers of a scene keep a city street's or an arterial's speed,
+follow each other, stop at the stop lines of red traffic lights and queue behind them, creep up
+and start again on green; some outer-lane drivers, and the ego in some scenes, turn right into
+side streets; cyclists ride the bike lanes and stop at red too; pedestrians walk the sidewalks,
+stand in groups, and wait at crosswalks to cross on the main road's red.
+``WorldConfig.class_mix`` scales how often each category is placed.
 """
 
 from __future__ import annotations
@@ -24,9 +26,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from motionnet_pl.data.synth.config import WorldConfig
+from motionnet_pl.data.synth.terrain import PROFILE_HALF_WIDTH as PROFILE_D
 from motionnet_pl.data.synth.terrain import Terrain, make_terrain
+from motionnet_pl.data.synth.traffic import (
+    CAR,
+    CYCLIST,
+    DT,
+    STOP_LINE,
+    TURN_ARC,
+    TURN_RADIUS,
+    follow_lane,
+    lane_poses,
+    signal_phases,
+    turn_start,
+)
 
-DT = 0.05  # s between sweeps (20 Hz)
 SWEEPS_PER_KEYFRAME = 10  # keyframes at 2 Hz
 
 # Shapes that the LiDAR sees (see lidar.Prisms).
@@ -51,9 +65,15 @@ BIKE_D, PARK_D, KERB_D, SIDEWALK_END_D, BUILDING_D = 6.9, 8.6, 9.8, 13.8, 15.0
 PED_SUBLANES = ((10.6, 1), (11.35, 1), (12.1, -1), (12.85, -1))  # (|d|, direction on right side)
 STANDING_D = 13.35
 TREE_D, POLE_D = 10.0, 9.95
-TURN_RADIUS = 6.5
-TURN_SPEED = 4.0  # m/s: a turning driver slows to this (about 2.5 m/s^2 sideways at the radius)
 INTERSECTION_WIDTH = 16.0
+ARTERIAL_SHARE = 0.3  # scenes on an arterial (faster drivers) rather than a city street
+SIGNAL_SHARE = 0.7  # side streets with traffic lights
+EGO_TURN_SHARE = 0.4  # scenes whose ego drives the outer lane and turns right
+EGO_RED_SHARE = 0.5  # scenes whose ego reaches a light as it turns red (it brakes and waits)
+TURN_SHARE = 0.3  # outer-lane drivers that turn right at the next side street
+EGO_SIDE_STREET = 28.0  # m down the side street where a turned ego stops (its trip's end)
+EGO_LENGTH = 4.6  # m, the ego car (not annotated)
+EGO_GAP = 3.5  # m the ego stops behind its leader (a careful driver; the data car)
 # Margin of road beyond the ego's first and last position: more than the LiDAR range.
 ROAD_MARGIN = 150.0
 
@@ -291,59 +311,15 @@ def _sizes(rng: np.random.Generator, categories: list[str]) -> np.ndarray:
     return mean * rng.uniform(0.9, 1.1, size=mean.shape)
 
 
-def speed_profile(
+def make_road(
     rng: np.random.Generator,
-    n_steps: int,
-    v_range: tuple[float, float],
-    p_stop: float,
-    accel: float = 1.5,
-    decel: float = 2.5,
-    p_creep: float = 0.5,
-) -> np.ndarray:
-    """Speed [n_steps] (m/s) of a driver: cruise at random targets, sometimes stop and wait.
-
-    A small state machine stepped at ``DT`` (accelerations in m/s^2): each ``hold`` period ends
-    with a new target speed or, with probability ``p_stop``, a stop of 2 to 8 s (a red light,
-    the end of a queue). With probability ``p_creep`` a stopped driver creeps up the queue
-    (0.3-1.2 m/s) until the last second of the wait.
-    """
-    v = np.empty(n_steps)
-    target = rng.uniform(*v_range)
-    cur = rng.uniform(0.0, target) if rng.random() < 0.8 else 0.0
-    hold = rng.uniform(2.0, 8.0)
-    stopping, wait, creep, halted = False, 0.0, 0.0, False
-    for k in range(n_steps):
-        if stopping:
-            if cur > creep and not halted:
-                cur = max(creep, cur - decel * DT)
-            else:
-                halted = True
-                wait -= DT
-                goal = creep if wait > 1.0 else 0.0
-                cur += float(np.clip(goal - cur, -decel * DT, 0.5 * accel * DT))
-                if wait <= 0.0:
-                    stopping = False
-                    target, hold = rng.uniform(*v_range), rng.uniform(2.0, 8.0)
-        else:
-            cur += float(np.clip(target - cur, -decel * DT, accel * DT))
-            hold -= DT
-            if hold <= 0.0:
-                if rng.random() < p_stop:
-                    stopping, wait, halted = True, rng.uniform(2.0, 8.0), False
-                    creep = rng.uniform(0.3, 1.2) if rng.random() < p_creep else 0.0
-                else:
-                    target, hold = rng.uniform(*v_range), rng.uniform(2.0, 8.0)
-        v[k] = cur
-    return v
-
-
-def _travel(v: np.ndarray) -> np.ndarray:
-    """Distance [S] covered by step k, integrating speed [S] at DT (0 at step 0)."""
-    return DT * np.concatenate([[0.0], np.cumsum(v[:-1])])
-
-
-def make_road(rng: np.random.Generator, s_lo: float, s_hi: float, ds: float = 0.5) -> Road:
-    """A smooth random curvature profile (|kappa| <= ~1/90 m^-1) integrated into a centreline."""
+    s_lo: float,
+    s_hi: float,
+    intersections: list[tuple[float, int]],
+    ds: float = 0.5,
+) -> Road:
+    """A smooth random curvature profile (|kappa| <= ~1/90 m^-1) integrated into a centreline
+    over [s_lo, s_hi]; ``intersections`` (s, side) as ``Road.intersections``."""
     s = np.arange(s_lo, s_hi + ds, ds)
     amp = rng.uniform(-1.0, 1.0, 3) * np.array([1 / 200, 1 / 300, 1 / 400])
     lam = rng.uniform([60.0, 150.0, 300.0], [150.0, 300.0, 600.0])
@@ -358,12 +334,18 @@ def make_road(rng: np.random.Generator, s_lo: float, s_hi: float, ds: float = 0.
     origin = rng.uniform(300.0, 2000.0, 2)
     x += origin[0] - x[i0]
     y += origin[1] - y[i0]
-    intersections = []
+    inside = [(s_i, side) for s_i, side in intersections if s_lo + 10.0 < s_i < s_hi - 10.0]
+    return Road(s, x, y, heading, inside)
+
+
+def _intersections(rng, s_lo: float, s_hi: float) -> list[tuple[float, int]]:
+    """Side streets every 50-130 m along [s_lo, s_hi]: (s of the axis, side +1 / -1 / 0 both)."""
+    out = []
     s_int = s_lo + rng.uniform(10.0, 90.0)
     while s_int < s_hi - 10.0:
-        intersections.append((float(s_int), int(rng.choice([-1, 1, 0]))))
+        out.append((float(s_int), int(rng.choice([-1, 1, 0]))))
         s_int += rng.uniform(50.0, 130.0)
-    return Road(s, x, y, heading, intersections)
+    return out
 
 
 def _runs(rng, s_lo, s_hi, length, gap) -> tuple[np.ndarray, np.ndarray]:
@@ -418,6 +400,29 @@ def make_static(rng: np.random.Generator, road: Road, density: float) -> Static:
             h = np.where(tall, rng.uniform(*height[1], n), rng.uniform(*height[0], n))
             # Foundations go below the ground so that a building on a slope has no gap under it.
             add(RECT, mid, side * (front + depth / 2), ln / 2, depth / 2, -1.5, h, M_BUILDING)
+        # Buildings along the side streets, behind a sidewalk on each side of the opening.
+        for s_int, int_side in road.intersections:
+            if int_side not in (side, 0):
+                continue
+            for edge in (-1, 1):
+                st, ln = _runs(rng, 0.0, 70.0, (8.0, 25.0), (1.0, 5.0 * openness))
+                n = len(st)
+                depth = rng.uniform(8.0, 20.0, n)
+                h = np.where(rng.random(n) < 0.2, rng.uniform(12.0, 35.0, n),
+                             rng.uniform(4.0, 12.0, n))  # fmt: skip
+                s_b = s_int + edge * (INTERSECTION_WIDTH / 2 + 2.5 + depth / 2)
+                add(RECT, s_b, side * (BUILDING_D + 2.0 + st + ln / 2), ln / 2, depth / 2, -1.5, h,
+                    M_BUILDING, yaw_off=np.pi / 2)  # fmt: skip
+                # Street trees on its kerb line, a trunk and a porous canopy each.
+                d_t = side * np.arange(BUILDING_D + rng.uniform(0.0, 8.0), PROFILE_D, 9.0)
+                d_t = d_t[rng.random(len(d_t)) < density]
+                n = len(d_t)
+                s_t = np.full(n, s_int + edge * (INTERSECTION_WIDTH / 2 + 1.0))
+                trunk = rng.uniform(2.4, 3.6, n)
+                add(CIRCLE, s_t, d_t, rng.uniform(0.15, 0.3, n), 0.0, 0.0, trunk, M_VEGETATION)
+                add(CIRCLE, s_t + edge * rng.uniform(0.0, 1.0, n), d_t, rng.uniform(1.5, 2.8, n),
+                    0.0, trunk - 0.3, trunk + rng.uniform(2.0, 6.0, n), M_VEGETATION,
+                    porosity=rng.uniform(0.5, 1.5, n))  # fmt: skip
         # Low walls and fences in front of some buildings.
         st, ln = _runs(rng, s_lo, s_hi, (5.0, 20.0), (10.0, 60.0))
         mid = st + ln / 2
@@ -516,25 +521,43 @@ def simulate_scene(
 ) -> Scene:
     """Simulate one scene of ``duration_s`` seconds (sweeps at 0, DT, ..., up to duration_s).
 
-    ``world`` (default ``WorldConfig()``): class mix and terrain settings.
+    ``world`` (default ``WorldConfig()``): class mix and terrain settings. ``Scene.meta``
+    names what the scene holds: ``busy``, ``v_road`` (the drivers' speed, m/s), ``signals``
+    ((s of the side street, red bool [S]) of each traffic light), ``ego_turn`` (lane p where the
+    ego's right turn starts, nan: none) and ``crossing`` (people placed at crosswalks).
     """
     world = world or WorldConfig()
     n_steps = int(np.floor(duration_s / DT + 1e-9)) + 1
     times = np.arange(n_steps) * DT
     busy = rng.uniform(0.5, 1.2)  # scene-level traffic density
-
-    # Ego: most scenes drive (0-15 m/s with stops at lights), some wait the whole scene.
-    if rng.random() < 0.1:
-        ego_v = np.zeros(n_steps)
-    else:
-        ego_v = speed_profile(rng, n_steps, (4.0, 14.0), p_stop=0.3)
-    ego_s = _travel(ego_v)
-    s_lo, s_hi = -ROAD_MARGIN, ego_s[-1] + ROAD_MARGIN
-    road = make_road(rng, s_lo, s_hi)
-    ground = make_terrain(rng, road, INTERSECTION_WIDTH, KERB_D, SIDEWALK_END_D, world.max_slope)
-    static = make_static(rng, road, density=rng.uniform(0.5, 1.0))
-    agents = _AgentList(n_steps)
-    ego_d = LANES[EGO_LANE][0]
+    # A city street or an arterial: the desired speed of the scene's drivers (m/s).
+    v_road = rng.uniform(10.5, 13.5) if rng.random() < ARTERIAL_SHARE else rng.uniform(7.0, 10.5)
+    # Traffic is simulated over a stretch that anything reaching the road in the scene starts in.
+    span = 2.0 * (1.15 * v_road * duration_s + ROAD_MARGIN)
+    streets = _intersections(rng, -1.5 * span, 1.5 * span)
+    # The ego drives the outer lane in some scenes and turns right at the first side street on
+    # the right in the first part of the scene (one is opened there when none is).
+    ego_lane = 1 if rng.random() < EGO_TURN_SHARE else 0
+    ego_turn = np.nan
+    if ego_lane == 1:
+        # Late enough that most of the scene is on the main road, early enough to get there.
+        reach = (0.45 * v_road * duration_s, 0.75 * v_road * duration_s)
+        order = [i for i, (s, _) in enumerate(streets) if reach[0] < turn_start(s, 1) < reach[1]]
+        right = [i for i in order if streets[i][1] in (-1, 0)]
+        if order and not right:
+            streets[order[0]] = (streets[order[0]][0], 0)
+            right = order[:1]
+        ego_turn = turn_start(streets[right[0]][0], 1) if right else np.nan
+    ego_end = ego_turn + TURN_ARC + EGO_SIDE_STREET
+    # Traffic lights; in some scenes the first one ahead of the ego turns red as it comes.
+    signals = []
+    catch = rng.random() < EGO_RED_SHARE
+    for s, _ in streets:
+        if rng.random() < SIGNAL_SHARE:
+            red_at = None
+            if catch and s - STOP_LINE > 10.0:
+                red_at, catch = (s - STOP_LINE) / v_road - rng.uniform(1.0, 5.0), False
+            signals.append((s, signal_phases(rng, n_steps, red_at=red_at)))
 
     lane_mix = weighted_mix(LANE_MIX, world)
     parked_mix = weighted_mix(PARKED_MIX, world)
@@ -544,52 +567,66 @@ def simulate_scene(
         name = _pick(rng, lane_mix, 1)[0]
         return name, SIZES[name][1] * rng.uniform(0.9, 1.1)
 
-    # Moving traffic: each lane is a queue that moves with the lane's speed profile, so the
-    # gaps between its vehicles stay constant (no collisions); the ego lane moves with the ego.
+    # Moving traffic: each lane's drivers follow each other and stop for red lights.
+    traffic = []  # (d, direction, p [n, S], v [n, S], lengths [n], names, turn_at [n])
     for lane, (d, direction) in enumerate(LANES):
-        v = ego_v if lane == EGO_LANE else speed_profile(rng, n_steps, (3.0, 13.0), p_stop=0.35)
-        travel = direction * _travel(v)
-        span = abs(travel[-1])
-        exclude = (0.0, 2.4 + 1.0) if lane == EGO_LANE else None
-        centres, lengths, names = _platoon(
-            rng, s_lo - span, s_hi + span, lane_vehicle, (5.0, 80.0 / busy), exclude
-        )
-        if len(centres) == 0:
-            continue
-        s_t = centres[:, None] + travel[None, :]
-        on_road = np.any((s_t > s_lo) & (s_t < s_hi), axis=1)
-        s_t, lengths, names = (
-            s_t[on_road],
-            lengths[on_road],
-            [n for n, k in zip(names, on_road, strict=True) if k],
-        )
-        size = _sizes(rng, names)
-        size[:, 1] = lengths
-        x, y, h = road.pose(s_t, d)
-        yaw = h if direction > 0 else h + np.pi
-        speed = np.broadcast_to(v, s_t.shape).copy()
-        if abs(d) > 3.0:
-            x, y, yaw, speed = _turns(rng, road, s_t, x, y, yaw, v, direction, lengths)
-        agents.add(names, x, y, yaw, speed, size, False, rng)
+        ego_here = lane == ego_lane
+        exclude = (0.0, EGO_LENGTH / 2 + 1.0) if ego_here else None
+        # The ego at lane p = s = 0 at the start, the others around it.
+        p0, lengths, names = _platoon(rng, -span, span, lane_vehicle, (5.0, 80.0 / busy), exclude)
+        n = len(p0)
+        heavy = np.array([SIZES[c][1] > 6.0 for c in names], dtype=bool)
+        v_des = v_road * rng.uniform(0.8, 1.1, n) * np.where(heavy, 0.85, 1.0)
+        turn_at = np.full(n, np.nan)
+        if abs(d) > 3.0:  # the outer lane: right turns into the side streets on the right
+            starts = np.sort([turn_start(s, direction) for s, side in streets
+                              if side in (-direction, 0)])  # fmt: skip
+            for i in np.nonzero(rng.random(n) < TURN_SHARE)[0]:
+                nxt = starts[starts > p0[i] + 10.0]
+                turn_at[i] = nxt[0] if len(nxt) else np.nan
+        end_at, gap = np.full(n, np.nan), np.full(n, CAR.gap)
+        if ego_here:
+            p0, lengths = np.append(p0, 0.0), np.append(lengths, EGO_LENGTH)
+            v_des = np.append(v_des, v_road * rng.uniform(0.85, 1.0))
+            turn_at, end_at = np.append(turn_at, ego_turn), np.append(end_at, ego_end)
+            gap = np.append(gap, EGO_GAP)
+        p, v = _drive(p0, lengths, v_des, direction, signals, n_steps, CAR, turn_at, end_at, gap)
+        if ego_here:
+            ego_p, ego_v = p[-1], v[-1]
+            p, v, lengths, turn_at = p[:-1], v[:-1], lengths[:-1], turn_at[:-1]
+        traffic.append((d, direction, p, v, lengths, names, turn_at))
 
-    # Cyclists in the bike lanes at 2.5-6.5 m/s (rarer than cars; class_mix scales them).
+    # Cyclists in the bike lanes at 3-6.5 m/s, stopping at red lights too (rarer than cars;
+    # class_mix scales them).
     w_bike = world.weight("vehicle.bicycle")
     for side in (-1, 1):
         if w_bike <= 0:
             break
-        direction = -side
-        v = rng.uniform(2.5, 6.5)
-        travel = direction * v * times
-        centres, lengths, names = _platoon(
-            rng, s_lo - v * duration_s, s_hi + v * duration_s,
-            lambda: ("vehicle.bicycle", 1.7), (30.0 / w_bike, 400.0 / w_bike),
-        )  # fmt: skip
-        if len(centres) == 0:
+        p0, lengths, names = _platoon(rng, -span, span, lambda: ("vehicle.bicycle", 1.7),
+                                      (30.0 / w_bike, 400.0 / w_bike))  # fmt: skip
+        p, v = _drive(p0, lengths, rng.uniform(3.0, 6.5, len(p0)), -side, signals, n_steps,
+                      CYCLIST)  # fmt: skip
+        traffic.append((side * BIKE_D, -side, p, v, lengths, names, np.full(len(p0), np.nan)))
+
+    # The road runs from well behind the ego's start to well beyond where it leaves it.
+    ego_s = np.where(ego_p > ego_turn, ego_turn + TURN_RADIUS, ego_p)
+    s_lo, s_hi = float(ego_s[0]) - ROAD_MARGIN, float(ego_s[-1]) + ROAD_MARGIN
+    road = make_road(rng, s_lo, s_hi, streets)
+    ground = make_terrain(rng, road, INTERSECTION_WIDTH, KERB_D, SIDEWALK_END_D, world.max_slope)
+    static = make_static(rng, road, density=rng.uniform(0.5, 1.0))
+    agents = _AgentList(n_steps)
+
+    for d, direction, p, v, lengths, names, turn_at in traffic:
+        turned = np.isfinite(turn_at)[:, None] & (p > turn_at[:, None])
+        s_main = direction * np.where(turned, turn_at[:, None] + TURN_RADIUS, p)
+        keep = np.any((s_main > s_lo) & (s_main < s_hi), axis=1)
+        if not keep.any():
             continue
-        s_t = centres[:, None] + travel[None, :]
-        x, y, h = road.pose(s_t, side * BIKE_D)
-        agents.add(names, x, y, h if direction > 0 else h + np.pi, np.full(s_t.shape, v),
-                   _sizes(rng, names), False, rng)  # fmt: skip
+        kept = [c for c, k in zip(names, keep, strict=True) if k]
+        size = _sizes(rng, kept)
+        size[:, 1] = lengths[keep]
+        x, y, yaw = lane_poses(road, p[keep], d, direction, turn_at[keep])
+        agents.add(kept, x, y, yaw, v[keep], size, False, rng)
 
     # Parked vehicles in the parking lanes and construction zones with cones and barriers.
     for side in (-1, 1):
@@ -633,59 +670,107 @@ def simulate_scene(
             x, y, h = road.pose(s_t, side * d_abs)
             agents.add(names, x, y, h if direction > 0 else h + np.pi, np.full(s_t.shape, v),
                        _sizes(rng, names), False, rng)  # fmt: skip
-        # Standing people (groups), bins and parked bicycles at the back of the sidewalk.
+        # Standing groups of 1-4 people, bins and parked bicycles at the back of the sidewalk.
         standing = weighted_mix({"human.pedestrian.adult": 0.6,
                                  "movable_object.pushable_pullable": 0.25,
                                  "vehicle.bicycle": 0.05, "static_object.bicycle_rack": 0.05},
                                 world)  # fmt: skip
         centres, _, names = _platoon(
-            rng, s_lo, s_hi, lambda m=standing: (_pick(rng, m, 1)[0], 0.8), (0.5, 120.0 / busy)
+            rng, s_lo, s_hi, lambda m=standing: (_pick(rng, m, 1)[0], 2.0), (0.5, 120.0 / busy)
         )
         if len(centres):
-            x, y, h = road.pose(centres, side * STANDING_D)
-            yaw = h + rng.uniform(-np.pi, np.pi, len(centres))
+            ped = np.array([n.startswith("human.pedestrian") for n in names])
+            count = np.where(ped, rng.integers(1, 5, len(names)), 1)
+            group = np.repeat(np.arange(len(names)), count)
+            names = [_pick(rng, ped_mix, 1)[0] if ped[g] else names[g] for g in group]
+            # People of a group within a metre of its centre, facing it.
+            s_off = np.where(ped[group], rng.uniform(-0.8, 0.8, len(group)), 0.0)
+            d_off = np.where(ped[group], rng.uniform(-0.35, 0.35, len(group)), 0.0)
+            x, y, h = road.pose(centres[group] + s_off, side * (STANDING_D + d_off))
+            face = np.arctan2(-d_off, -s_off)
+            yaw = np.where(ped[group], h + face, h + rng.uniform(-np.pi, np.pi, len(group)))
             rack = np.array([n == "static_object.bicycle_rack" for n in names])
             yaw = np.where(rack, h + np.pi / 2, yaw)
-            agents.add(names, x, y, yaw, 0.0, _sizes(rng, names), True, rng)
+            # People standing are never quite still: each sways about its place (amplitude
+            # 0.05-0.4 m, period 4-12 s, in any direction).
+            who = ped[group]
+            amp = np.where(who, rng.uniform(0.05, 0.4, len(group)), 0.0)[:, None]
+            omega = (2 * np.pi / rng.uniform(4.0, 12.0, len(group)))[:, None]
+            phase = omega * times[None, :] + rng.uniform(0.0, 2 * np.pi, len(group))[:, None]
+            way = rng.uniform(-np.pi, np.pi, len(group))[:, None]
+            x = x[:, None] + amp * np.sin(phase) * np.cos(way)
+            y = y[:, None] + amp * np.sin(phase) * np.sin(way)
+            speed = np.abs(amp * omega * np.cos(phase))
+            agents.add(names, x, y, yaw, speed, _sizes(rng, names), ~who, rng)
 
     crossing = _crossings(rng, road, agents, times, busy, ped_mix,
-                          world.weight("human.pedestrian.adult"))  # fmt: skip
+                          world.weight("human.pedestrian.adult"), signals)  # fmt: skip
 
-    ex, ey, eh = road.pose(ego_s, ego_d)
+    ex, ey, eh = (a[0] for a in lane_poses(road, ego_p[None], LANES[ego_lane][0], 1,
+                                           np.array([ego_turn])))  # fmt: skip
     return Scene(
         times=times, ego_x=ex, ego_y=ey, ego_z=ground.height(ex, ey), ego_yaw=eh,
         ego_speed=ego_v, road=road, ground=ground, agents=agents.build(), static=static,
-        meta={"busy": busy, "crossing": crossing},
+        meta={"busy": busy, "v_road": v_road, "signals": signals,
+              "ego_turn": float(ego_turn), "crossing": crossing},
     )  # fmt: skip
 
 
-def _crossings(rng, road: Road, agents: _AgentList, times, busy, ped_mix, weight: float) -> int:
-    """Groups of pedestrians that wait at the kerb beside a side street, then cross the road.
+def _drive(
+    p0, length, v_des, direction, signals, n_steps, driver, turn_at=None, end_at=None, gap=None
+):
+    """``traffic.follow_lane`` for vehicles given in any order, stopping at the red phases of
+    ``signals`` [(s, red [S])]: positions and speeds [n, S] in the order given."""
+    p0 = np.asarray(p0, dtype=np.float64)
+    order = np.argsort(-p0, kind="stable")
+    pick = lambda a: None if a is None else np.asarray(a)[order]  # noqa: E731
+    stops = [(direction * s - STOP_LINE, red) for s, red in signals]
+    p, v = follow_lane(p0[order], pick(length), pick(v_des), stops, n_steps, driver,
+                       pick(turn_at), pick(end_at), pick(gap))  # fmt: skip
+    back = np.empty_like(order)
+    back[order] = np.arange(len(order))
+    return p[back], v[back]
 
-    Each group (1-4 people) waits until a random time, walks across at 0.9-1.6 m/s, and stands
-    on the far sidewalk; positions [n, S] follow the crosswalk just outside the opening.
+
+def _crossings(rng, road: Road, agents: _AgentList, times, busy, ped_mix, weight: float,
+               signals) -> int:  # fmt: skip
+    """Groups of pedestrians at the crosswalks of the signalised side streets.
+
+    Each group (1-4 people) stands at the kerb until the main road's next red phase, crosses
+    after a reaction time at a pace that reaches the far kerb before the green (0.9-1.6 m/s or
+    faster), and stands on the far sidewalk; a group whose red does not come in the scene waits
+    throughout. Positions [n, S] follow the crosswalk between the stop line and the opening.
     Returns the number of people placed.
     """
     placed = 0
-    for s_int, _ in road.intersections:
-        for _ in range(rng.poisson(1.5 * busy * weight)):
+    n_steps = len(times)
+    width = 2 * (KERB_D + 0.8)  # kerb to kerb, plus a step onto each sidewalk
+    for s_int, red in signals:
+        if not road.s[0] + 20.0 < s_int < road.s[-1] - 20.0:
+            continue
+        onsets = np.nonzero(red[1:] & ~red[:-1])[0] + 1
+        ends = np.nonzero(~red[1:] & red[:-1])[0] + 1
+        for _ in range(rng.poisson(2.0 * busy * weight)):
             size = int(rng.integers(1, 5))
             start_side = int(rng.choice([-1, 1]))
-            s_c = s_int + rng.choice([-1, 1]) * (INTERSECTION_WIDTH / 2 + 2.0)
-            t0 = rng.uniform(-5.0, times[-1])
-            v = rng.uniform(0.9, 1.6)
-            d0, d1 = start_side * (KERB_D + 1.0), -start_side * (KERB_D + 1.0)
+            s_c = s_int + rng.choice([-1, 1]) * (STOP_LINE + INTERSECTION_WIDTH / 2) / 2
+            reaction = rng.uniform(0.5, 2.5)
+            k0 = int(onsets[0]) if len(onsets) else n_steps
+            t0 = k0 * DT + reaction
+            later = ends[ends > k0]
+            t_green = later[0] * DT if len(later) else t0 + 20.0
+            v = max(rng.uniform(0.9, 1.6), width / max(t_green - t0 - 0.5, 1.0))
             names = _pick(rng, ped_mix, size)
-            s_off = rng.uniform(-1.2, 1.2, size)
-            d_off = rng.uniform(-0.6, 0.6, size)
-            walked = np.clip(v * (times - t0), 0.0, abs(d1 - d0))
-            d_t = d0 - start_side * walked[None, :] + d_off[:, None]
+            s_off = rng.uniform(-1.0, 1.0, size)
+            d_off = rng.uniform(-0.5, 0.5, size)
+            walked = np.clip(v * (times - t0), 0.0, width)
+            d_t = start_side * width / 2 - start_side * walked[None, :] + d_off[:, None]
             s_t = np.broadcast_to(s_c + s_off[:, None], d_t.shape)
             x, y, h = road.pose(s_t, d_t)
-            walking = (times > t0) & (walked < abs(d1 - d0))
+            walking = (times > t0) & (walked < width)
             speed = np.broadcast_to(np.where(walking, v, 0.0), d_t.shape)
-            yaw = h - start_side * np.pi / 2
-            agents.add(names, x, y, yaw, speed, _sizes(rng, names), False, rng)
+            agents.add(names, x, y, h - start_side * np.pi / 2, speed, _sizes(rng, names), False,
+                       rng)  # fmt: skip
             placed += size
     return placed
 
@@ -716,55 +801,6 @@ def _construction_zone(rng, road: Road, agents: _AgentList, side: int, start: fl
         # A barrier's long side is its width (box y): turn it to lie along the road.
         yaw = h + (np.pi / 2 if name == "movable_object.barrier" else rng.uniform(-np.pi, np.pi, n))
         agents.add([name] * n, x, y, yaw, 0.0, _sizes(rng, [name] * n), True, rng)
-
-
-def _turns(rng, road: Road, s_t, x, y, yaw, v, direction: int, lengths):
-    """Let some vehicles of an outer lane turn right into side streets (unicycle at DT).
-
-    ``s_t``, ``x``, ``y``, ``yaw``: [n, S] lane-following states; ``v``: [S] lane speed.
-    A turner follows its lane until ``TURN_RADIUS`` before the side street's axis, then turns at
-    ``TURN_SPEED`` at most and yaw rate ``-v / TURN_RADIUS`` through 90 degrees and drives
-    straight on.
-    Returns (x, y, yaw, speed), each [n, S].
-    """
-    speed = np.broadcast_to(v, s_t.shape).copy()
-    side = -direction  # a right turn goes to the side on the driver's right
-    streets = [s for s, sd in road.intersections if sd in (side, 0)]
-    if not streets:
-        return x, y, yaw, speed
-    x, y, yaw = x.copy(), y.copy(), yaw.copy()
-    order = np.argsort(s_t[:, 0])
-    for i in range(len(s_t)):
-        k0 = None
-        for s_int in streets:
-            start = s_int - direction * TURN_RADIUS
-            crossed = np.nonzero(direction * (s_t[i] - start) >= 0)[0]
-            if len(crossed) and crossed[0] > 0 and rng.random() < 0.35:
-                k0 = int(crossed[0])
-                break
-        if k0 is None:
-            continue
-        # The vehicle behind must be far enough back not to touch it while it slows along s.
-        rank = int(np.nonzero(order == i)[0][0])
-        behind = rank - direction
-        if 0 <= behind < len(s_t):
-            j = order[behind]
-            gap = abs(s_t[i, 0] - s_t[j, 0]) - (lengths[i] + lengths[j]) / 2
-            if gap < 6.0:
-                continue
-        turned = 0.0
-        for k in range(k0, s_t.shape[1] - 1):
-            # Slow through the corner (and on the new street's first metres), then lane speed.
-            vk = min(v[k], TURN_SPEED) if turned < np.pi / 2 or k - k0 < 40 else v[k]
-            speed[i, k] = vk
-            step = vk * DT
-            dpsi = -min(step / TURN_RADIUS, np.pi / 2 - turned)
-            mid = yaw[i, k] + dpsi / 2
-            x[i, k + 1] = x[i, k] + step * np.cos(mid)
-            y[i, k + 1] = y[i, k] + step * np.sin(mid)
-            yaw[i, k + 1] = yaw[i, k] + dpsi
-            turned -= dpsi
-    return x, y, yaw, speed
 
 
 def boxes_at(scene: Scene, k: int) -> np.ndarray:
