@@ -536,7 +536,7 @@ def simulate_scene(
     span = 2.0 * (1.15 * v_road * duration_s + ROAD_MARGIN)
     streets = _intersections(rng, -1.5 * span, 1.5 * span)
     # The ego drives the outer lane in some scenes and turns right at the first side street on
-    # the right in the first part of the scene (one is opened there when none is).
+    # the right that it reaches in the middle of the scene (one is opened there when none is).
     ego_lane = 1 if rng.random() < EGO_TURN_SHARE else 0
     ego_turn = np.nan
     if ego_lane == 1:
