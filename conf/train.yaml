@@ -23,7 +23,8 @@ method_name: MotionNet
 seed: 42
 train: true
 test: true
-ckpt_path: null          # resume: a Lightning checkpoint path, or "last"
+ckpt_path: null          # resume: a Lightning checkpoint path, or "last" (its run, its config)
+init_from: null          # a NEW run from a checkpoint's weights (fresh optimizer and epoch)
 test_checkpoint: best    # weights tested after training: best (on val/loss) or last (epoch)
 baseline_static: true    # add the Static Model row (zero motion) to the table
 optimized_metric: null   # a key of the results (e.g. test/err_fast_mean) returned to sweepers

@@ -37,3 +37,6 @@ nonfinite:
   _target_: motionnet_pl.training.guards.NonFiniteLossGuard
   policy: skip          # skip | stop
   max_consecutive: 20   # skips in a row before stopping anyway
+signal_checkpoint:
+  # SIGTERM / SIGINT: stop at the batch end with a resumable last.ckpt, run KILLED, exit 143 / 130.
+  _target_: motionnet_pl.training.signals.SignalCheckpoint

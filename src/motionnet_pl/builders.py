@@ -73,6 +73,10 @@ def validate_job_config(cfg: DictConfig, require_values: bool = True) -> None:
     metric = cfg.get("optimized_metric")
     if metric is not None and not isinstance(metric, str):
         raise ConfigError(f"config optimized_metric={metric!r}: expected a result key or null")
+    for key in ("ckpt_path", "init_from"):
+        value = cfg.get(key)
+        if value is not None and not isinstance(value, str):
+            raise ConfigError(f"config {key}={value!r}: expected a checkpoint path or null")
     config_tags(cfg.get("tags"))
     check_logger_config(cfg.get("logger"))
     validate_config(cfg)
@@ -83,10 +87,12 @@ def build_loggers(cfg: DictConfig, run_id: str | None = None) -> tuple[list[Any]
 
     The MLflow logger comes first (callbacks upload figures through ``trainer.logger``); its
     store is checked and prepared first (SQLite: a busy timeout, created once under a file
-    lock, so the jobs of a multirun can share one); ``run_id`` continues that run (a resumed
-    job). Without an MLflow logger, figures, tables and the model stay in the job's folder.
+    lock, so the jobs of a multirun can share one), and its calls retry a locked store
+    (``tracking.retry``); ``run_id`` continues that run (a resumed job). Without an MLflow
+    logger, figures, tables and the model stay in the job's folder.
     """
     from motionnet_pl.tracking.loggers import is_mlflow_logger_class, logger_class, logger_nodes
+    from motionnet_pl.tracking.retry import retry_logger_calls
     from motionnet_pl.tracking.runs import config_tags, job_tags
     from motionnet_pl.tracking.store import (
         check_tracking_uri,
@@ -109,7 +115,7 @@ def build_loggers(cfg: DictConfig, run_id: str | None = None) -> tuple[list[Any]
         own = node.get("tags")
         own = OmegaConf.to_container(own, resolve=True) if isinstance(own, DictConfig) else own
         tags = {**job_tags(cfg), **config_tags(cfg.get("tags")), **(own or {})}
-        mlflow = instantiate(node, tags=tags, tracking_uri=uri, run_id=run_id)
+        mlflow = retry_logger_calls(instantiate(node, tags=tags, tracking_uri=uri, run_id=run_id))
         loggers.insert(0, mlflow)
     if mlflow is None:
         log.info("no MLflow logger: figures, tables and the model stay in %s", cfg.paths.output_dir)
@@ -201,7 +207,7 @@ def fit_and_test(
     report. ``weights``: a checkpoint loaded into the module first (``train=false``).
 
     Artifacts go to the MLflow logger of ``loggers`` (none without one)."""
-    from motionnet_pl.checkpoints.loader import checkpoint_config, load_weights
+    from motionnet_pl.checkpoints.loader import load_weights
     from motionnet_pl.tracking.model import log_mlflow_model
     from motionnet_pl.tracking.runs import (
         ResumedRunLogger,
@@ -210,6 +216,7 @@ def fit_and_test(
         log_run_metadata,
     )
     from motionnet_pl.training.checkpointing import checkpoint_dirs, current_job_key, write_run_id
+    from motionnet_pl.training.resume import run_config
 
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
@@ -217,7 +224,7 @@ def fit_and_test(
 
     datamodule = instantiate(cfg.data)
     module = build_module(cfg)
-    module.run_config = checkpoint_config(cfg)  # written into every checkpoint
+    module.run_config = run_config(cfg)  # written into every checkpoint
     if weights:
         load_weights(module, weights, cfg.get("checkpoint_format", "auto"))
     if module.needs_pair:

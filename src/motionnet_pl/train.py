@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 from omegaconf import DictConfig
@@ -13,24 +14,35 @@ from motionnet_pl.utils.moved import moved_names
 
 
 def train(cfg: DictConfig) -> dict[str, Any]:
-    """Validate the config, print it, resolve a resume, open the loggers; then ``fit_and_test``.
+    """Validate the config, print it, resolve a resume (or ``init_from``), open the loggers;
+    then ``fit_and_test``.
 
     An error after the MLflow run is open marks it FAILED with the error (then propagates).
-    The process's ``MLFLOW_TRACKING_URI`` is left as it was (``tracking_env_kept``).
+    SIGTERM or SIGINT stop at a batch end with a resumable ``last.ckpt``, mark the run KILLED
+    (tag ``killed_by``) and exit 143 or 130 (``training.signals``). The process's
+    ``MLFLOW_TRACKING_URI`` is left as it was (``tracking_env_kept``).
     """
     from motionnet_pl.tracking.store import tracking_env_kept
+    from motionnet_pl.training.signals import signal_handlers
 
-    with tracking_env_kept():
+    with tracking_env_kept(), signal_handlers():
         return _train(cfg)
 
 
 def _train(cfg: DictConfig) -> dict[str, Any]:
-    from motionnet_pl.tracking.runs import record_failure
+    from motionnet_pl.tracking.runs import record_failure, record_kill
+    from motionnet_pl.training import signals
     from motionnet_pl.training.checkpointing import resolve_resume
+    from motionnet_pl.training.resume import resolve_init
 
     validate_job_config(cfg)  # before any run is opened or file written
     print_config(cfg)
-    if cfg.get("train", True):
+    init = resolve_init(cfg)
+    if init is not None:
+        # A new run from another run's weights: fresh optimizer, scheduler and epoch.
+        ckpt_path = run_id = None
+        weights, source = init
+    elif cfg.get("train", True):
         ckpt_path, run_id = resolve_resume(cfg)
         weights = source = None
     else:
@@ -40,11 +52,20 @@ def _train(cfg: DictConfig) -> dict[str, Any]:
         weights, source = resolve_resume(cfg)
     loggers, mlflow = build_loggers(cfg, run_id=run_id)
     try:
-        if mlflow is not None and source:
-            mlflow.experiment.set_tag(mlflow.run_id, "source_run_id", source)
+        if mlflow is not None and weights:
+            tags = {"source_run_id": source, "source_checkpoint": weights}
+            for key, value in tags.items():
+                if value:
+                    mlflow.experiment.set_tag(mlflow.run_id, key, value)
         return fit_and_test(cfg, loggers, ckpt_path, resumed=run_id is not None, weights=weights)
-    except Exception as err:
-        record_failure(mlflow, err)
+    except BaseException as err:
+        signum = signals.received()
+        if signum is not None:
+            record_kill(mlflow, signals.killed_tags(signum))
+            print(signals.stop_message(signum), file=sys.stderr, flush=True)
+            raise signals.SignalExit(signum) from None
+        if isinstance(err, Exception):
+            record_failure(mlflow, err)
         raise
 
 

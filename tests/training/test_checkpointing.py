@@ -61,4 +61,7 @@ def test_a_checkpoint_to_resume_that_is_empty_or_pickled_is_refused_before_any_r
     assert not marker.exists()
     good = tmp_path / "good.ckpt"
     torch.save({"state_dict": {"w": torch.zeros(1)}}, good)
-    assert resolve_resume(cfg(good)) == (str(good), None)
+    with pytest.raises(CheckpointError, match="carries no run config"):  # an older file
+        resolve_resume(cfg(good))
+    testing = OmegaConf.merge(cfg(good), {"train": False})
+    assert resolve_resume(testing) == (str(good), None)

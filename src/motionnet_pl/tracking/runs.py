@@ -31,6 +31,20 @@ def record_failure(logger: Any, err: BaseException) -> None:
         log.warning("could not record the failure in MLflow: %s", e)
 
 
+def record_kill(logger: Any, tags: dict[str, str]) -> None:
+    """Mark the logger's MLflow run KILLED, with ``tags`` (the signal and what was kept; best
+    effort, as ``record_failure``)."""
+    if logger is None or not hasattr(logger, "experiment"):
+        return
+    try:
+        client, run_id = logger.experiment, logger.run_id
+        for key, value in tags.items():
+            client.set_tag(run_id, key, value)
+        client.set_terminated(run_id, "KILLED")
+    except Exception as e:  # noqa: BLE001 - the stop must go on
+        log.warning("could not record the stop in MLflow: %s", e)
+
+
 def log_params_resumed(logger: Any, params: dict[str, Any]) -> None:
     """On a resumed run, log only params the run lacks (MLflow refuses changed values); those
     that changed (``ckpt_path``, output folder, ...) are kept as ``resumed.<key>`` tags."""

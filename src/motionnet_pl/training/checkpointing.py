@@ -4,14 +4,18 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import os
+import shutil
+import socket
 from pathlib import Path
 from typing import Any
 
 from lightning.pytorch.callbacks import ModelCheckpoint
 
 from motionnet_pl.checkpoints.loader import read_checkpoint
+from motionnet_pl.errors import UserError
 
 log = logging.getLogger(__name__)
 
@@ -39,22 +43,121 @@ def _fsync_dir(directory: Path) -> None:
             os.close(fd)
 
 
-class AtomicModelCheckpoint(ModelCheckpoint):
-    """``ModelCheckpoint`` writing each file atomically (temp file in the same folder, fsync,
-    ``os.replace``). Same arguments; ``every_n_train_steps=N`` gives step checkpoints."""
+class CheckpointSpaceError(UserError, OSError):
+    """No space left (or over quota) while writing a checkpoint; the temp file is gone and the
+    previous checkpoint is kept."""
 
-    def _save_checkpoint(self, trainer: Any, filepath: str) -> None:
-        target = Path(filepath)
-        if type(self._fs).__name__ != "LocalFileSystem":
-            super()._save_checkpoint(trainer, filepath)  # remote stores: their own semantics
-            return
-        tmp = target.with_name(f".tmp-{target.name}.{os.getpid()}")
-        trainer.save_checkpoint(str(tmp), self.save_weights_only)
+
+TMP_PREFIX = ".tmp-"
+
+
+def temp_name(target: Path) -> Path:
+    """The temp file a writer uses for ``target``: ``.tmp-<name>.<host>.<pid>`` beside it (the
+    host and process name its owner, for ``remove_stale_temps``)."""
+    return target.with_name(f"{TMP_PREFIX}{target.name}.{socket.gethostname()}.{os.getpid()}")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # alive, another user's
+    return True
+
+
+def remove_stale_temps(folder: str | Path) -> list[Path]:
+    """Remove the temp checkpoint files in ``folder`` whose writer (a process of this host) is
+    dead; files of live writers and of other hosts are left. Returns the paths removed."""
+    folder, host, removed = Path(folder), socket.gethostname(), []
+    if not folder.is_dir():
+        return removed
+    for p in folder.glob(f"{TMP_PREFIX}*"):
+        rest, _, pid = p.name.rpartition(".")
+        if not pid.isdigit() or not rest.endswith(f".{host}"):
+            continue  # another host's writer (or not a temp file of ours): left alone
+        if int(pid) == os.getpid() or _pid_alive(int(pid)):
+            continue
+        with contextlib.suppress(OSError):
+            size = p.stat().st_size
+            p.unlink()
+            removed.append(p)
+            log.warning("removed %s (%.1f MB), left by a writer that died", p, size / 1e6)
+    return removed
+
+
+def _state_bytes(trainer: Any) -> int:
+    """Bytes of the tensors a checkpoint of ``trainer`` holds (weights, optimizer state)."""
+    import torch
+
+    def size(obj: Any) -> int:
+        if isinstance(obj, torch.Tensor):
+            return obj.numel() * obj.element_size()
+        if isinstance(obj, dict):
+            return sum(size(v) for v in obj.values())
+        if isinstance(obj, list | tuple):
+            return sum(size(v) for v in obj)
+        return 0
+
+    total = size(trainer.lightning_module.state_dict()) if trainer.lightning_module else 0
+    return total + sum(size(o.state_dict().get("state", {})) for o in trainer.optimizers)
+
+
+def _space_error(trainer: Any, target: Path, err: OSError) -> CheckpointSpaceError:
+    need = max(_state_bytes(trainer), target.stat().st_size if target.is_file() else 0)
+    try:
+        free = f"{shutil.disk_usage(target.parent).free / 1e6:.1f} MB free"
+    except OSError:
+        free = "free space unknown"
+    return CheckpointSpaceError(
+        f"{target}: cannot write the checkpoint ({err.strerror or err}): one needs about "
+        f"{need / 1e6:.1f} MB, {free} in {target.parent}; the temp file is removed and the "
+        "previous checkpoint kept: free space, then resume with ckpt_path=last"
+    )
+
+
+def atomic_save(trainer: Any, target: Path, weights_only: bool = False) -> None:
+    """``trainer.save_checkpoint`` to a temp file beside ``target``, fsync, ``os.replace``.
+
+    On a failed write the temp file is removed; no space left or a quota is a
+    ``CheckpointSpaceError`` saying how much space a checkpoint needs and what is free."""
+    tmp = temp_name(target)
+    try:
+        trainer.save_checkpoint(str(tmp), weights_only)
         if trainer.is_global_zero:
             with open(tmp, "rb+") as f:
                 os.fsync(f.fileno())
             os.replace(tmp, target)
             _fsync_dir(target.parent)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if err.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise _space_error(trainer, target, err) from None
+        raise
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+class AtomicModelCheckpoint(ModelCheckpoint):
+    """``ModelCheckpoint`` writing each file atomically (``atomic_save``: temp file in the same
+    folder, fsync, ``os.replace``; disk full is one line and no temp file left). Same
+    arguments; ``every_n_train_steps=N`` gives step checkpoints. At setup, temp files of dead
+    writers in its folder are removed."""
+
+    def setup(self, trainer: Any, pl_module: Any, stage: str) -> None:
+        super().setup(trainer, pl_module, stage)
+        if self.dirpath and trainer.is_global_zero:
+            remove_stale_temps(self.dirpath)
+
+    def _save_checkpoint(self, trainer: Any, filepath: str) -> None:
+        if type(self._fs).__name__ != "LocalFileSystem":
+            super()._save_checkpoint(trainer, filepath)  # remote stores: their own semantics
+            return
+        atomic_save(trainer, Path(filepath), self.save_weights_only)
         self._last_global_step_saved = trainer.global_step
         self._last_checkpoint_saved = filepath
         if trainer.is_global_zero:
@@ -116,7 +219,8 @@ def resolve_resume(cfg: Any) -> tuple[str | None, str | None]:
     same job (``job_key``: the same task and overrides; in a multirun the same job, not the
     newest file of the sweep); None, with a warning, when there is none (a first start). A
     folder: the newest ``last.ckpt`` below it; a file: that file. The run id is read from
-    ``mlflow_run_id.txt`` beside the checkpoint, when present.
+    ``mlflow_run_id.txt`` beside the checkpoint, when present. To train (``train=true``), the
+    checkpoint must carry the config asked now (``resume.check_resume_config``).
     """
     value = cfg.get("ckpt_path")
     if value in (None, ""):
@@ -136,7 +240,12 @@ def resolve_resume(cfg: Any) -> tuple[str | None, str | None]:
         path = find_last_checkpoint(value)
         if path is None:
             raise FileNotFoundError(f"ckpt_path={value}: no such checkpoint file or folder")
-    read_checkpoint(path)  # empty, damaged or not weights-only: one line before any run opens
+    remove_stale_temps(path.parent)  # a killed writer's temp file (a disk full, say)
+    ckpt = read_checkpoint(path)  # empty, damaged or not weights-only: one line before any run
+    if cfg.get("train", True):
+        from motionnet_pl.training.resume import check_resume_config
+
+        check_resume_config(cfg, path, ckpt)  # another model, data or training config: refused
     id_file = path.parent / RUN_ID_FILE
     run_id = id_file.read_text().strip() if id_file.is_file() else None
     log.info("resuming from %s (MLflow run %s)", path, run_id or "new")
