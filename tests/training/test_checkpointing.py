@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import time
 
@@ -65,3 +66,74 @@ def test_a_checkpoint_to_resume_that_is_empty_or_pickled_is_refused_before_any_r
         resolve_resume(cfg(good))
     testing = OmegaConf.merge(cfg(good), {"train": False})
     assert resolve_resume(testing) == (str(good), None)
+
+
+class _FullDiskTrainer:
+    """What ``atomic_save`` asks of a trainer, whose write fails half-way: no space left."""
+
+    is_global_zero = True
+    optimizers: list = []
+
+    def __init__(self) -> None:
+        import torch
+
+        self.lightning_module = torch.nn.Linear(1000, 1000)  # 4 MB of weights
+
+    def save_checkpoint(self, path: str, weights_only: bool = False) -> None:
+        with open(path, "wb") as f:
+            f.write(b"x" * 1000)  # a partial file, as a full disk leaves
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_disk_full_while_checkpointing_removes_the_temp_file_and_says_what_is_needed(tmp_path):
+    import pytest
+
+    from motionnet_pl.training.checkpointing import CheckpointSpaceError, atomic_save
+
+    target = tmp_path / "last.ckpt"
+    target.write_bytes(b"previous checkpoint")
+    with pytest.raises(CheckpointSpaceError) as info:
+        atomic_save(_FullDiskTrainer(), target)
+    message = str(info.value)
+    assert "No space left on device" in message and "needs about 4.0 MB" in message, message
+    assert " MB free in " in message and "ckpt_path=last" in message and "\n" not in message
+    assert target.read_bytes() == b"previous checkpoint"  # the previous one, whole
+    assert [p.name for p in tmp_path.iterdir()] == ["last.ckpt"]  # no temp file left
+
+
+def test_temp_files_of_dead_writers_are_removed_at_the_next_start(tmp_path):
+    import socket
+    import subprocess
+    import sys
+
+    import torch
+    from omegaconf import OmegaConf
+
+    from motionnet_pl.training.checkpointing import remove_stale_temps, resolve_resume
+
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    host = socket.gethostname()
+    folder = tmp_path / "checkpoints"
+    folder.mkdir()
+    stale = folder / f".tmp-last.ckpt.{host}.{int(dead.stdout)}"
+    live = folder / f".tmp-last.ckpt.{host}.{os.getppid()}"  # a writer still running
+    other = folder / f".tmp-last.ckpt.another-host.{int(dead.stdout)}"
+    for p in (stale, live, other):
+        p.write_bytes(b"x" * 10)
+    assert remove_stale_temps(folder) == [stale]
+    assert live.exists() and other.exists()
+
+    # At a resume, the resumed checkpoint's folder is cleaned first.
+    stale.write_bytes(b"x")
+    ckpt = folder / "last.ckpt"
+    torch.save({"state_dict": {"w": torch.zeros(1)}}, ckpt)
+    cfg = OmegaConf.create(
+        {"ckpt_path": str(ckpt), "train": False, "paths": {"output_dir": str(tmp_path)}}
+    )
+    assert resolve_resume(cfg) == (str(ckpt), None)
+    assert not stale.exists()

@@ -215,7 +215,8 @@ def current_job_key(cfg: Any) -> str:
 def resolve_resume(cfg: Any) -> tuple[str | None, str | None]:
     """``(checkpoint path, MLflow run id)`` for ``cfg.ckpt_path``.
 
-    ``last``: the newest ``last.ckpt`` under ``paths.run_dir/<task_name>/`` written by this
+    ``last``: the newest ``last.ckpt`` under ``paths.run_dir/<task_name>/`` (or its multirun
+    folder ``<task_name>_multirun/``) written by this
     same job (``job_key``: the same task and overrides; in a multirun the same job, not the
     newest file of the sweep); None, with a warning, when there is none (a first start). A
     folder: the newest ``last.ckpt`` below it; a file: that file. The run id is read from
@@ -227,15 +228,19 @@ def resolve_resume(cfg: Any) -> tuple[str | None, str | None]:
         return None, None
     out_dir = cfg.paths.get("output_dir")
     if str(value) == "last":
-        search = Path(cfg.paths.run_dir) / str(cfg.task_name)
-        path = find_last_checkpoint(search, exclude=out_dir, key=current_job_key(cfg))
-        if path is None:
+        # A run's folders and a multirun's (hydra.sweep.dir: <task>_multirun).
+        roots = [Path(cfg.paths.run_dir) / f"{cfg.task_name}{s}" for s in ("", "_multirun")]
+        key = current_job_key(cfg)
+        found = [find_last_checkpoint(r, exclude=out_dir, key=key) for r in roots]
+        found = [p for p in found if p is not None]
+        if not found:
             log.warning(
                 "ckpt_path=last: no last.ckpt of this job (task and overrides) under %s yet; "
                 "starting from scratch",
-                search,
+                " or ".join(map(str, roots)),
             )
             return None, None
+        path = max(found, key=lambda p: p.stat().st_mtime_ns)
     else:
         path = find_last_checkpoint(value)
         if path is None:
