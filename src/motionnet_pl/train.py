@@ -37,14 +37,15 @@ def _train(cfg: DictConfig) -> dict[str, Any]:
 
     validate_job_config(cfg)  # before any run is opened or file written
     print_config(cfg)
-    init = resolve_init(cfg)
-    if init is not None:
+    ckpt_path = run_id = weights = source = None
+    init_from = cfg.get("init_from") not in (None, "")
+    if init_from and (str(cfg.get("ckpt_path")) != "last" or not cfg.get("train", True)):
         # A new run from another run's weights: fresh optimizer, scheduler and epoch.
-        ckpt_path = run_id = None
-        weights, source = init
+        weights, source = resolve_init(cfg)
     elif cfg.get("train", True):
         ckpt_path, run_id = resolve_resume(cfg)
-        weights = source = None
+        if ckpt_path is None and init_from:  # `init_from=X ckpt_path=last`, a first start
+            weights, source = resolve_init(cfg)
     else:
         # Nothing to train: ckpt_path holds the weights to test, in a new run that names the
         # run they came from (never written into that run).

@@ -92,6 +92,9 @@ def test_init_from_refuses_another_architecture_and_conflicting_keys(tmp_path):
         resolve_init(_cfg(f"init_from={bare}", "data.num_frames=3"))
     with pytest.raises(ConfigError, match="give one"):
         resolve_init(_cfg(f"init_from={path}", f"ckpt_path={path}"))
+    # A job script relaunched as it is: ckpt_path=last resumes the job's own checkpoint when
+    # it has one (train.py), else the job starts from init_from's weights.
+    assert resolve_init(_cfg(f"init_from={path}", "ckpt_path=last"))[0] == str(path)
     with pytest.raises(ConfigError, match="train=false"):
         resolve_init(_cfg(f"init_from={path}", "train=false"))
     with pytest.raises(FileNotFoundError, match="init_from="):

@@ -153,16 +153,18 @@ def resolve_init(cfg: Any) -> tuple[str, str | None] | None:
     its newest ``last.ckpt``), checked to fit the asked model; None without ``init_from``.
 
     The job then starts a new MLflow run (fresh optimizer, scheduler and epoch) from those
-    weights, tagged ``source_run_id``."""
+    weights, tagged ``source_run_id``. With ``ckpt_path=last`` (a job script relaunched as it
+    is) a job that has a checkpoint of its own resumes it instead (``train.py``)."""
     from motionnet_pl.training.checkpointing import RUN_ID_FILE, find_last_checkpoint
 
     value = cfg.get("init_from")
     if value in (None, ""):
         return None
-    if cfg.get("ckpt_path") not in (None, ""):
+    if cfg.get("ckpt_path") not in (None, "", "last"):
         raise ConfigError(
             f"config init_from={value} and ckpt_path={cfg.ckpt_path}: give one: ckpt_path "
-            "continues a checkpoint's run, init_from starts a new run from its weights"
+            "continues a checkpoint's run, init_from starts a new run from its weights (with "
+            "ckpt_path=last: the job's own checkpoint when it has one, else init_from)"
         )
     if not cfg.get("train", True):
         raise ConfigError(
