@@ -137,3 +137,60 @@ def test_temp_files_of_dead_writers_are_removed_at_the_next_start(tmp_path):
     )
     assert resolve_resume(cfg) == (str(ckpt), None)
     assert not stale.exists()
+
+
+def _chain(tmp_path, stops: list[int]):
+    """Train a linear model 4 epochs of 2 batches, stopped after each of ``stops`` steps and
+    resumed from its ``last.ckpt`` (step checkpoints); the final trainer and weights."""
+    import lightning as L
+    import torch
+    from torch.utils.data import DataLoader, TensorDataset
+
+    from motionnet_pl.training.checkpointing import AtomicModelCheckpoint
+
+    class Linear(L.LightningModule):
+        def __init__(self) -> None:
+            super().__init__()
+            self.layer = torch.nn.Linear(2, 1)
+
+        def training_step(self, batch, batch_idx):
+            return ((self.layer(batch[0]) - 1.0) ** 2).mean()
+
+        def configure_optimizers(self):
+            return torch.optim.SGD(self.parameters(), lr=0.1)
+
+    # Two equal samples: the weights depend on how many steps ran, not on the batch order
+    # (this loader is not resumable mid-epoch; the project's sampler is).
+    data = TensorDataset(torch.ones(2, 2))
+    ckpt = None
+    for max_steps in [*stops, -1]:
+        torch.manual_seed(0)
+        step_ckpt = AtomicModelCheckpoint(
+            dirpath=tmp_path, every_n_train_steps=1, save_top_k=0, save_last=True
+        )
+        trainer = L.Trainer(
+            max_epochs=4,
+            max_steps=max_steps,
+            logger=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            callbacks=[step_ckpt],
+            default_root_dir=tmp_path,
+        )
+        module = Linear()
+        trainer.fit(module, DataLoader(data, batch_size=1), ckpt_path=ckpt)
+        ckpt = str(tmp_path / "last.ckpt")
+    return trainer, module.layer.weight.detach().clone()
+
+
+def test_resumes_after_a_stop_at_an_epochs_last_batch_keep_the_uninterrupted_steps(tmp_path):
+    """Lightning alone counts the epoch after such a resume as not started, and a second
+    resume then trains steps again (10 instead of 8 here): ``repair_epoch_progress``."""
+    import torch
+
+    whole, want = _chain(tmp_path / "whole", [])
+    assert whole.global_step == 8
+    for stops in ([2, 3], [1, 2, 3], [2, 4, 5], [4, 5, 6]):
+        trainer, got = _chain(tmp_path / "-".join(map(str, stops)), stops)
+        assert trainer.global_step == 8 and trainer.current_epoch == 4, stops
+        torch.testing.assert_close(got, want, rtol=0, atol=0)

@@ -142,16 +142,37 @@ def atomic_save(trainer: Any, target: Path, weights_only: bool = False) -> None:
         raise
 
 
+def repair_epoch_progress(trainer: Any) -> None:
+    """Count the running epoch as started, as an uninterrupted run does.
+
+    Lightning (2.6) resumed from a checkpoint written at the last batch of an epoch goes on
+    into the next epoch without counting it as ready and started; a checkpoint written in that
+    epoch then resumes as if the epoch had not begun, one or more steps off an uninterrupted
+    run (found by the kill-at-random-steps soak). In a batch of epoch ``E`` (0-based) an
+    uninterrupted run has ``E + 1`` epochs ready and started; this sets that where it is less
+    (a no-op otherwise)."""
+    progress = trainer.fit_loop.epoch_progress
+    want = trainer.current_epoch + 1
+    for counts in (progress.total, progress.current):
+        counts.ready = max(counts.ready, want)
+        counts.started = max(counts.started, want)
+
+
 class AtomicModelCheckpoint(ModelCheckpoint):
     """``ModelCheckpoint`` writing each file atomically (``atomic_save``: temp file in the same
     folder, fsync, ``os.replace``; disk full is one line and no temp file left). Same
     arguments; ``every_n_train_steps=N`` gives step checkpoints. At setup, temp files of dead
-    writers in its folder are removed."""
+    writers in its folder are removed; each training batch repairs Lightning's epoch count
+    after a resume (``repair_epoch_progress``)."""
 
     def setup(self, trainer: Any, pl_module: Any, stage: str) -> None:
         super().setup(trainer, pl_module, stage)
         if self.dirpath and trainer.is_global_zero:
             remove_stale_temps(self.dirpath)
+
+    def on_train_batch_start(self, trainer: Any, pl_module: Any, batch: Any, batch_idx: int):
+        super().on_train_batch_start(trainer, pl_module, batch, batch_idx)
+        repair_epoch_progress(trainer)
 
     def _save_checkpoint(self, trainer: Any, filepath: str) -> None:
         if type(self._fs).__name__ != "LocalFileSystem":
