@@ -84,9 +84,7 @@ def test_a_store_locked_longer_than_the_busy_timeout_loses_no_metric(tmp_path, m
 @pytest.mark.slow  # holds the store's lock for 130 s during a training run
 def test_training_survives_a_store_locked_for_130_seconds(smoke_data, tmp_path):
     home = tmp_path
-    db = home / "runs" / "mlflow.db"
-    db.parent.mkdir(parents=True)
-    prepare_tracking_store(f"sqlite:///{db}", "locked-130s")
+    db = home / "runs" / "mlflow.db"  # the app creates it (artifacts under home/runs)
     overrides = [
         *fast_overrides(smoke_data),
         "logger.experiment_name=locked-130s",
@@ -97,8 +95,8 @@ def test_training_survives_a_store_locked_for_130_seconds(smoke_data, tmp_path):
     proc = subprocess.Popen(
         [str(BIN / "motionnet-train"), *overrides],
         env=app_env(home),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
         text=True,
     )
     try:
@@ -108,14 +106,14 @@ def test_training_survives_a_store_locked_for_130_seconds(smoke_data, tmp_path):
                 break  # the run is open: lock the store now, in the middle of training
             time.sleep(0.05)
         thread = _hold_write_lock(db, 130.0)
-        _, err = proc.communicate(timeout=600)
+        out, _ = proc.communicate(timeout=600)
         thread.join()
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(30)
-    assert proc.returncode == 0, err[-3000:]
-    assert "the MLflow store is locked by another writer" in err
+    assert proc.returncode == 0, out[-3000:]
+    assert "the MLflow store is locked by another writer" in out  # the job's log
     client, (run,) = mlflow_runs(home, "locked-130s")
     assert run.info.status == "FINISHED"
     steps = sorted(m.step for m in client.get_metric_history(run.info.run_id, "train/loss"))
