@@ -68,7 +68,8 @@ def test_the_report_on_the_sweep_has_its_two_rows_with_the_logged_numbers(sweep,
         main(["--tracking-uri", uri, "--parent", parent.info.run_id, "--out", str(tmp_path)]) == 0
     )
     lines = (tmp_path / "report.md").read_text().splitlines()
-    rows = {line.split("|")[1].strip(): line for line in lines[2:]}
+    table = lines[: lines.index("")] if "" in lines else lines  # the horizon table follows
+    rows = {line.split("|")[1].strip(): line for line in table[2:]}
     assert list(rows) == ["seed=1", "seed=2", "MotionNet (paper)"]
     for child, seed in zip(children, ("1", "2"), strict=True):
         cells = [c.strip() for c in rows[f"seed={seed}"].split("|")[2:-1]]
