@@ -253,14 +253,16 @@ def child_streaming(spec: dict) -> dict:
         fast["calibration"] = calibration(grid.H)
     sp = StreamingPredictor(build_net(), grid=grid, fast=fast)
     loads = [(reader.load_points(sd), reader.sensor_to_global(sd)) for sd in sds]
-    results = [sp.push(p, pose) for p, pose in loads]
-    steady = results[3:]
+    # A consumer takes each prediction and lets it go: keep the timings only (holding 320
+    # predictions of 5 MB each would measure the allocator's page faults instead).
+    timings = [sp.push(p, pose).timings for p, pose in loads]
+    steady = timings[3:]
     return {
         "scene": scene["name"],
         "sweeps": len(steady),
         "grid": grid.H,
         "points": statistics.median(len(p) for p, _ in loads),
-        "stages": {s: percentiles([r.timings[s] for r in steady]) for s in (*STAGES, "total")},
+        "stages": {s: percentiles([t[s] for t in steady]) for s in (*STAGES, "total")},
     }
 
 
