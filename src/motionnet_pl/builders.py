@@ -260,7 +260,16 @@ def fit_and_test(
             return results
     if logger is not None and cfg.get("log_mlflow_model", True):
         shape = (datamodule.num_frames, datamodule.grid.Z, datamodule.grid.H, datamodule.grid.W)
-        log_mlflow_model(
-            logger, module.net, shape, out_dir, module.run_config, cfg.get("registered_model_name")
+        from motionnet_pl.tracking.retry import retry_locked
+
+        # MLflow's fluent model logging bypasses the logger's retrying client: retried here.
+        retry_locked(
+            log_mlflow_model,
+            logger,
+            module.net,
+            shape,
+            out_dir,
+            module.run_config,
+            cfg.get("registered_model_name"),
         )
     return results
