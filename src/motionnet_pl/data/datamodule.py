@@ -9,10 +9,9 @@ import torch
 from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 from torch.utils.data import DataLoader
 
-from motionnet_pl.data.cache import CacheError
 from motionnet_pl.data.cache_index import load_cache
 from motionnet_pl.data.clips import DEFAULT_CLIP, ClipSettings
-from motionnet_pl.data.dataset import ClipDataset, collate
+from motionnet_pl.data.dataset import ClipDataset, calibration_clips, collate
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.data.preprocess import preprocess
 from motionnet_pl.data.sampler import ResumableDataLoader
@@ -229,20 +228,9 @@ class MotionNetDataModule(L.LightningDataModule):
         return self._loader("test", self.eval_batch_size, shuffle=False)
 
     def calibration_batches(self, clips: int = 16):
-        """The first ``clips`` clips of the train split as ``{"bev" [1, T, Z, H, W],
-        "clip_id"}`` (keyframe clips, cache order): what int8 calibrates on. Raises
-        ``CacheError`` naming the cache when it has no train clip."""
+        """``dataset.calibration_clips`` of this datamodule's cache (its config checked)."""
         manifest = load_cache(self.cache_dir, self._expected_config())
-        if not manifest["splits"].get("train", {}).get("clips"):
-            raise CacheError(
-                f"cache at {self.cache_dir}: no train clips to calibrate int8 on "
-                "(preprocess the train split, or pass calibration clips)"
-            )
-        train = ClipDataset(self.cache_dir, "train", manifest=manifest, clips="keyframes",
-                            limit=clips)  # fmt: skip
-        for i in range(len(train)):
-            item = train[i]
-            yield {"bev": item["bev"][None], "clip_id": item["clip_id"]}
+        return calibration_clips(self.cache_dir, clips, manifest)
 
     def predict_dataloader(self) -> DataLoader:
         """``trainer.predict``: the clips of ``predict_split`` (default the test split)."""

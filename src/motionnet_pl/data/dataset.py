@@ -174,6 +174,22 @@ class ClipDataset(Dataset):
         return item
 
 
+def calibration_clips(cache_dir: str | Path, limit: int, manifest: dict | None = None):
+    """The first ``limit`` keyframe clips of the train split of a cache, in cache order, as
+    ``{"bev" [1, T, Z, H, W], "clip_id"}``: what int8 calibrates on. ``CacheError`` naming the
+    cache when it has no train clip."""
+    manifest = load_cache(cache_dir) if manifest is None else manifest
+    if not manifest["splits"].get("train", {}).get("clips"):
+        raise CacheError(
+            f"cache at {cache_dir}: no train clips to calibrate int8 on "
+            "(preprocess the train split, or pass calibration clips)"
+        )
+    train = ClipDataset(cache_dir, "train", manifest=manifest, clips="keyframes", limit=limit)
+    for i in range(len(train)):
+        item = train[i]
+        yield {"bev": item["bev"][None], "clip_id": item["clip_id"]}
+
+
 def _every_clip(clips: list[str], pairs: list[list[str]]) -> list[str]:
     """The keyframe clips, each followed by the second clip of its pair when it has one."""
     second = {first: later for first, later in pairs}

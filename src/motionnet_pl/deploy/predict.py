@@ -145,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
 def calibration_settings(cache_dir: str | None, settings) -> dict:
     """``compile_for_inference`` arguments of ``--precision int8``: the first train clips of
     ``cache_dir`` and the input shape they must have (the model's grid and frames)."""
-    from motionnet_pl.data.dataset import ClipDataset
+    from motionnet_pl.data.dataset import calibration_clips
     from motionnet_pl.deploy.quantize import CALIBRATION_CLIPS, Int8Error
 
     if not cache_dir:
@@ -153,13 +153,11 @@ def calibration_settings(cache_dir: str | None, settings) -> dict:
             "--precision int8 needs --calibration-cache DIR: a preprocessed cache of the "
             "model's grid whose train clips calibrate it (or use --precision bf16)"
         )
-    train = ClipDataset(cache_dir, "train", clips="keyframes", limit=CALIBRATION_CLIPS)
     grid = settings.grid
     return {
-        "calibration": ({"bev": item["bev"][None], "clip_id": item["clip_id"]} for item in
-                        (train[i] for i in range(len(train)))),
+        "calibration": calibration_clips(cache_dir, CALIBRATION_CLIPS),
         "input_shape": (settings.num_frames, grid.Z, grid.H, grid.W),
-    }  # fmt: skip
+    }
 
 
 @friendly_errors
