@@ -240,28 +240,6 @@ class FastPredictor:
         return f"FastPredictor({self.settings})"
 
 
-def _quantized(
-    module: nn.Module,
-    calibration: Any,
-    clips: int | None,
-    channels_last: bool,
-    shape: tuple[int, int, int, int] | None,
-    backend: str,
-) -> nn.Module:
-    """``deploy.quantize.quantize_int8`` of the prepared copy, its calibration clips in the
-    layout ``_Prepared`` will feed it."""
-    from motionnet_pl.deploy.quantize import CALIBRATION_CLIPS, quantize_int8
-
-    return quantize_int8(
-        module,
-        calibration,
-        shape,
-        limit=clips or CALIBRATION_CLIPS,
-        layout=bev_channels_last if channels_last else None,
-        backend=backend,
-    )
-
-
 def compile_for_inference(
     model: nn.Module,
     precision: str = "fp32",
@@ -321,7 +299,11 @@ def compile_for_inference(
         device = param.device if param is not None else torch.device("cpu")
     device = torch.device(device)
     if precision == "int8":
-        from motionnet_pl.deploy.quantize import check_int8_available
+        from motionnet_pl.deploy.quantize import (
+            CALIBRATION_CLIPS,
+            check_int8_available,
+            quantize_int8,
+        )
 
         check_int8_available(device, int8_backend)
         if int8_backend == "openvino":
@@ -336,8 +318,14 @@ def compile_for_inference(
         if hasattr(sub, "frame_by_frame"):
             sub.frame_by_frame = bool(frame_by_frame)
     if precision == "int8":
-        module = _quantized(
-            module, calibration, calibration_clips, channels_last, input_shape, int8_backend
+        # Calibrated in the layout ``_Prepared`` will feed the quantized copy.
+        module = quantize_int8(
+            module,
+            calibration,
+            input_shape,
+            limit=calibration_clips or CALIBRATION_CLIPS,
+            layout=bev_channels_last if channels_last else None,
+            backend=int8_backend,
         )
     settings = InferenceSettings(
         precision=precision,
