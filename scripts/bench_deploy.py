@@ -29,6 +29,7 @@ import argparse
 import datetime
 import functools
 import json
+import math
 import os
 import platform
 import statistics
@@ -65,6 +66,7 @@ from bench_perf import (  # noqa: E402
 
 from motionnet_pl.data.grid import Grid  # noqa: E402
 from motionnet_pl.deploy.fast import compile_for_inference  # noqa: E402
+from motionnet_pl.deploy.quantize import CALIBRATION_CLIPS  # noqa: E402
 
 SECTIONS = ("int8", "accuracy", "sparse", "streaming", "train")
 INT8_OV = {**EAGER, "precision": "int8", "int8_backend": "openvino"}
@@ -96,6 +98,7 @@ def calibration(size: int, clips: int = 8) -> list[torch.Tensor]:
 def measure_int8(size: int, rounds: int) -> dict:
     net = build_net()
     bev = random_bev(1, size)
+    occupancy = bev.to(torch.uint8)  # what the voxeliser gives a deployment (0 / 1)
     with torch.inference_mode():
         ref = net(bev)
     occupied = bev[0, -1].amax(0).bool()
@@ -105,14 +108,16 @@ def measure_int8(size: int, rounds: int) -> dict:
         t0 = time.perf_counter()
         extra = {"calibration": calibration(size)} if cfg["precision"] == "int8" else {}
         fast = compile_for_inference(net, **cfg, **extra)
-        out = fast(bev)
-        fast(bev)
+        x = bev if cfg is EAGER else occupancy
+        out = fast(x)
+        fast(x)
         prepare_s[name] = time.perf_counter() - t0
-        diffs[name] = [float((getattr(out, k) - getattr(ref, k)).abs().max()) for k in
-                       ("disp", "cls", "state")]  # fmt: skip
+        pairs = [(out.absolute_disp(), ref.absolute_disp()), (out.cls, ref.cls),
+                 (out.state, ref.state)]  # fmt: skip
+        diffs[name] = [float((a - b).abs().max()) for a, b in pairs]
         same = out.cls.argmax(1)[0] == ref.cls.argmax(1)[0]
         agree[name] = float(same[occupied].float().mean())
-        fns[name] = lambda fast=fast: fast(bev)
+        fns[name] = lambda fast=fast, x=x: fast(x)
     log("int8: timing")
     times = round_robin(fns, rounds, "cpu")
     return {"size": size, "times": times, "prepare_s": prepare_s, "diffs": diffs, "agree": agree}
@@ -390,8 +395,11 @@ def render(args, results: dict, started: str, load_start: str) -> str:
             rows.append([name, f"{ms:.1f}", f"{eager / ms:.2f}x", d, agree,
                          f"{r['prepare_s'][name]:.1f}"])  # fmt: skip
         lines += [f"### Inference, batch 1, 5 x 13 x {r['size']} x {r['size']}, CPU", "",
-                  f"Median of {args.rounds} rounds; random weights and occupancy. int8 is "
-                  "calibrated on 8 random clips.", "",
+                  f"Median of {args.rounds} rounds; random weights and occupancy. Eager fp32 "
+                  "takes the float BEV (as the release's); the other paths take the uint8 "
+                  "occupancy the voxeliser gives a deployment (`StreamingPredictor`) and cast "
+                  "it inside. int8 is calibrated on 8 random clips. Differences: absolute "
+                  "motion, class and state logits against eager fp32.", "",
                   table(["configuration", "median ms", "speed-up vs eager fp32",
                          "max abs diff disp / cls / state", "class argmax = eager (occupied)",
                          "prepare + 2 calls, s"], rows), ""]  # fmt: skip
@@ -407,13 +415,21 @@ def render(args, results: dict, started: str, load_start: str) -> str:
                 v, b = row.get(k, float("nan")), base.get(k, float("nan"))
                 rel = 100 * (v - b) / b if b else 0.0
                 cells.append(f"{v:.4f} ({rel:+.2f}%)")
-            rows.append([name, *cells, f"{100 * r['agree'][name]:.2f} %"])
+            others = [(abs(row[k] - b) / abs(b), k) for k, b in base.items()
+                      if k not in keys and k != "s_per_clip" and b and math.isfinite(b)
+                      and math.isfinite(row.get(k, math.nan))]  # fmt: skip
+            worst = max(others, default=(0.0, "-"))
+            rows.append([name, *cells, f"{100 * worst[0]:.2f}% ({worst[1]})",
+                         f"{100 * r['agree'][name]:.2f} %"])  # fmt: skip
         lines += ["### Accuracy on the synthetic test split", "",
                   f"`make train`'s checkpoint `{r['ckpt']}`, the Lightning test loop; int8 "
-                  "calibrated on 16 train clips. In brackets the change relative to the first "
+                  f"calibrated on {CALIBRATION_CLIPS} train clips. In brackets the change "
+                  "relative to the first "
                   "row (target <= 1 %); last column: the class argmax equal to the first row's "
-                  "on the non-empty cells (target >= 99 %).", "",
-                  table(["path", *keys, "argmax = fp32"], rows), ""]  # fmt: skip
+                  "on the non-empty cells (target >= 99 %); before it the largest change "
+                  "of the other metrics (per class, per horizon 0.2-1.0 s).", "",
+                  table(["path", *keys, "largest other change", "argmax = fp32"], rows),
+                  ""]  # fmt: skip
     r = results.get("sparse")
     if r:
         rows = [[k, f"{v:.2f}"] for k, v in r["ms"].items()]

@@ -100,6 +100,11 @@ def test_voxelise_frames_equals_occupancy_of_each_frame():
     np.testing.assert_array_equal(
         moved.transpose(0, 3, 1, 2).astype(bool), np.stack([occupancy(f, grid) for f in ref])
     )
+    # The planar order [T, Z, H, W] holds the same voxels.
+    planar = voxelise_frames(frames, grid, remove_close=1.0, transforms=[m, None, m, None],
+                             planar=True)  # fmt: skip
+    assert planar.shape == (4, 13, 32, 32)
+    np.testing.assert_array_equal(planar, moved.transpose(0, 3, 1, 2))
     with pytest.raises(ValueError, match="frame 0"):
         voxelise_frames([np.zeros((3, 2))], grid)
     with pytest.raises(ValueError, match="2 transforms for 4 frames"):

@@ -11,6 +11,7 @@ import torch
 
 from motionnet_pl.deploy import quantize
 from motionnet_pl.deploy.fast import compile_for_inference
+from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.models.postprocess import suppress_jitter
 from tests.helpers import random_bev, random_bn_model
 
@@ -37,8 +38,10 @@ def test_int8_outputs_close_to_eager_and_batch_free(backend):
     with torch.no_grad():
         want = model(bev)
     got = fast(bev)
-    for name in ("disp", "cls", "state"):
-        w, g = getattr(want, name), getattr(got, name)
+    # (OpenVINO's graph gives the absolute motion, relative=False: compare that)
+    outputs = {"disp": MotionNetOutput.absolute_disp, "cls": None, "state": None}
+    for name, absolute in outputs.items():
+        w, g = (absolute(o) if absolute else getattr(o, name) for o in (want, got))
         assert g.dtype == torch.float32 and g.shape == w.shape
         # One int8 step per layer: a few per cent of each output's range at most.
         assert (g - w).abs().max().item() <= 0.03 * w.abs().max().item(), name
@@ -54,6 +57,32 @@ def test_int8_outputs_close_to_eager_and_batch_free(backend):
     assert model.training is False and any(  # the caller's model is left as it was
         isinstance(m, torch.nn.BatchNorm2d) for m in model.modules()
     )
+
+
+@int8_here
+def test_openvino_int8_takes_occupancy_and_postprocesses_by_the_jitter_rules():
+    pytest.importorskip("openvino")
+    model = random_bn_model()
+    calibration = [random_bev(batch=1, size=16, seed=s) for s in (2, 3)]
+    fast = compile_for_inference(model, precision="int8", calibration=calibration)
+    bev = random_bev(batch=2, size=16, seed=1)
+    occupancy = bev.to(torch.uint8)  # the voxeliser's: the graph's uint8 entry
+    out, same = fast(occupancy), fast(bev)
+    assert out.relative is False and out.disp.shape == (2, 20, 2, 16, 16)
+    # The 0 / 1 occupancy is exact in uint8: the same quantized graph, the same values.
+    for name in ("disp", "cls", "state"):
+        torch.testing.assert_close(getattr(out, name), getattr(same, name), atol=1e-6, rtol=0)
+    # Jitter suppression and argmax in numpy after OpenVINO: the same cells as the torch rules
+    # on the same outputs (a threshold that zeroes some cells and keeps others).
+    norm = out.disp[:, -1].norm(dim=1)
+    by_norm = {"use_class": False, "use_state": False, "min_norm": float(norm.median())}
+    for rules in (by_norm, {}, {"use_class": False}):
+        disp, cls, state = fast.postprocessed(**rules)(occupancy)
+        want = suppress_jitter(out.disp, out.cls, out.state, **rules)
+        torch.testing.assert_close(disp, want, atol=0, rtol=0)
+        assert torch.equal(cls, out.cls.argmax(1)) and torch.equal(state, out.state.argmax(1))
+        if rules is by_norm:
+            assert 0 < int((want[:, -1, 0] != 0).sum()) < norm.numel()
 
 
 def test_int8_refuses_a_gpu_a_cpu_without_vnni_and_no_calibration(monkeypatch):

@@ -24,9 +24,11 @@ def voxel_cells(
     grid: Grid,
     remove_close: float | None = None,
     transforms: Sequence[np.ndarray | None] | None = None,
+    planar: bool = False,
 ) -> list[np.ndarray]:
     """Per frame ``t``, int64 flat indices into ``[T, H, W, Z]`` of its occupied voxels (with
-    repeats, one per point kept).
+    repeats, one per point kept); with ``planar``, into ``[T, Z, H, W]`` (the model input's
+    own order, for runtimes that take it contiguous).
 
     ``frames``: points ``[N_t, >=3]`` (x, y, z metres; extra columns ignored). ``transforms``:
     per frame a 4x4 matrix (or None) moving its points into the grid's frame first (ego
@@ -57,7 +59,7 @@ def voxel_cells(
         if remove_close:
             keep &= ~((np.abs(cols[0]) < remove_close) & (np.abs(cols[1]) < remove_close))
         flat = np.full(len(pts), t, dtype=np.int64)
-        for axis in range(3):
+        for axis in (2, 0, 1) if planar else (0, 1, 2):
             i, inside = grid.axis_index(axis, cols[axis])
             keep &= inside
             flat = flat * shape[axis] + i
@@ -65,9 +67,12 @@ def voxel_cells(
     return cells
 
 
-def fill_voxels(cells: Sequence[np.ndarray], grid: Grid) -> np.ndarray:
-    """uint8 ``[T, H, W, Z]`` (T = ``len(cells)``) with 1 at the flat indices of ``cells``."""
-    occ = np.zeros((len(cells), *grid.shape_xyz), dtype=np.uint8)
+def fill_voxels(cells: Sequence[np.ndarray], grid: Grid, planar: bool = False) -> np.ndarray:
+    """uint8 ``[T, H, W, Z]`` (T = ``len(cells)``) with 1 at the flat indices of ``cells``;
+    ``[T, Z, H, W]`` with ``planar`` (cells from ``voxel_cells(..., planar=True)``)."""
+    height, width, depth = grid.shape_xyz
+    shape = (depth, height, width) if planar else (height, width, depth)
+    occ = np.zeros((len(cells), *shape), dtype=np.uint8)
     occ.reshape(-1)[np.concatenate(cells)] = 1
     return occ
 
@@ -77,11 +82,13 @@ def voxelise_frames(
     grid: Grid,
     remove_close: float | None = None,
     transforms: Sequence[np.ndarray | None] | None = None,
+    planar: bool = False,
 ) -> np.ndarray:
     """uint8 ``[T, H, W, Z]``: 1 in the voxels holding a point of frame ``t`` (``voxel_cells``),
     i.e. ``occupancy`` of every frame with the height axis last (the channels-last memory of
-    the model input)."""
-    return fill_voxels(voxel_cells(frames, grid, remove_close, transforms), grid)
+    the model input); ``[T, Z, H, W]`` with ``planar``."""
+    cells = voxel_cells(frames, grid, remove_close, transforms, planar=planar)
+    return fill_voxels(cells, grid, planar=planar)
 
 
 def occupancy(points: np.ndarray, grid: Grid = Grid()) -> np.ndarray:  # noqa: B008 - frozen

@@ -190,7 +190,12 @@ class FastPredictor:
     def __init__(self, module: nn.Module, settings: InferenceSettings):
         self.module = module
         self.settings = settings
-        self._forward = self._compiled(_Prepared(module, settings.channels_last))
+        # A network that takes the occupancy as it is given (OpenVINO's, which has a uint8
+        # entry) and gives contiguous fp32 outputs is called directly.
+        if getattr(module, "takes_occupancy", False):
+            self._forward = module
+        else:
+            self._forward = self._compiled(_Prepared(module, settings.channels_last))
 
     def _compiled(self, module: nn.Module) -> Callable:
         if not self.settings.compile:
@@ -230,8 +235,8 @@ class FastPredictor:
         in one graph (compiled when this predictor is)."""
         jitter = JitterSettings.from_config(settings or postprocess)
         postprocessed = getattr(self.module, "postprocessed", None)
-        if postprocessed is not None:  # OpenVINO int8: one graph of its own, run outside torch
-            fn = postprocessed(lambda net: _Postprocessed(net, False, jitter))
+        if postprocessed is not None:  # OpenVINO int8: its graph, then the rest in torch
+            fn = postprocessed(jitter)
             return lambda bev: self._run(fn, bev)
         fn = self._compiled(_Postprocessed(self.module, self.settings.channels_last, jitter))
         return lambda bev: self._run(fn, bev)

@@ -7,9 +7,11 @@ Both quantize the convolutions' weights (per output channel) and activations (pe
 int8 with scales observed on the calibration clips, BatchNorm folded; what a quantizer does not
 cover stays in float.
 
-- ``openvino``: the network is converted (``openvino.convert_model``), quantized by
-  ``nncf.quantize`` and compiled for the CPU (oneDNN int8 kernels on VNNI / AMX); it runs
-  outside PyTorch, with as many threads as ``torch.get_num_threads()``.
+- ``openvino``: the network rewritten as ``deploy.graph.DeploymentGraph`` (frames unrolled,
+  absolute motion from the heads' summed weights) is converted (``openvino.convert_model``),
+  quantized by ``nncf.quantize`` and compiled for the CPU (oneDNN int8 kernels on VNNI /
+  AMX); it runs outside PyTorch, with as many threads as ``torch.get_num_threads()``, and
+  takes uint8 occupancy as well as float.
 - ``pt2e``: the exported graph with quantize / dequantize pairs; compiled with inductor and
   freezing (``compile_for_inference(precision="int8", int8_backend="pt2e")``) they are lowered to
   oneDNN's int8 kernels; uncompiled, the same graph runs as its fp32 reference.
@@ -22,13 +24,16 @@ import warnings
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
+from motionnet_pl.deploy.graph import DeploymentGraph
 from motionnet_pl.errors import UserError
 from motionnet_pl.models.output import MotionNetOutput
+from motionnet_pl.models.postprocess import JitterSettings
 
-CALIBRATION_CLIPS = 16  # clips observed by default (the scales settle within a few)
+CALIBRATION_CLIPS = 64  # clips observed by default (BENCHMARKS.md: 16 left int8 further from fp32)
 
 BACKENDS = ("openvino", "pt2e")
 _LIBRARIES = {"openvino": ("openvino", "nncf"), "pt2e": ("torchao.quantization.pt2e",)}
@@ -180,46 +185,74 @@ def _quiet() -> Iterator[None]:
         yield
 
 
-def _run_openvino(compiled: Any, bev: torch.Tensor) -> list[torch.Tensor]:
-    """The outputs of an ``openvino.CompiledModel`` on ``bev`` (contiguous float32 numpy in,
-    torch tensors out)."""
-    out = compiled(bev.detach().to("cpu", torch.float32).contiguous().numpy())
-    return [torch.from_numpy(out[i]) for i in range(len(out))]
-
-
 class OpenVINONetwork(nn.Module):
-    """``bev [B, T, Z, H, W] -> MotionNetOutput``: a network quantized and compiled by
-    OpenVINO. Not traceable by ``torch.compile``: run it eagerly.
+    """``bev [B, T, Z, H, W] -> MotionNetOutput`` (absolute ``disp``, ``relative`` False): a
+    network quantized and compiled by OpenVINO. Not traceable by ``torch.compile``: run it
+    eagerly.
 
-    ``compiled``: the ``openvino.CompiledModel`` (``bev -> (disp, cls, state)``); ``relative``
-    as for ``Int8Network``; ``source`` (the float network) and ``calibration`` (its clips,
-    kept as uint8 occupancy) let ``postprocessed`` quantize the network together with its
-    post-processing.
+    ``quantized``: the ``openvino.Model`` of ``deploy.graph.DeploymentGraph(net)``, quantized;
+    compiled for float input and, on first use, for uint8 / bool occupancy (the streaming
+    voxeliser's), which then skips the float input's quantization (the occupancy is 0 / 1,
+    exact in uint8).
     """
 
-    def __init__(
-        self, compiled: Any, relative: bool, source: nn.Module, calibration: list[torch.Tensor]
-    ) -> None:
+    takes_occupancy = True  # ``FastPredictor`` hands it uint8 occupancy uncast
+
+    def __init__(self, quantized: Any, future_steps: int) -> None:
         super().__init__()
-        self.compiled = compiled
-        self.relative = relative
-        self._source = [source]  # not a submodule: .to() / state_dict() are the compiled graph's
-        self._calibration = [bev.to(torch.uint8) for bev in calibration]
+        self.quantized = quantized
+        self.future_steps = future_steps
+        self._compiled: dict[str, Any] = {"float": _compile_openvino(quantized)}
+
+    def _graph(self, bev: torch.Tensor) -> tuple[Any, np.ndarray]:
+        if bev.dtype in (torch.uint8, torch.bool):
+            kind, array = "uint8", bev.to(torch.uint8)
+        else:
+            kind, array = "float", bev.to(torch.float32)
+        if kind not in self._compiled:
+            import openvino as ov
+            from openvino.preprocess import PrePostProcessor
+
+            ppp = PrePostProcessor(self.quantized.clone())
+            ppp.input(0).tensor().set_element_type(ov.Type.u8)
+            self._compiled[kind] = _compile_openvino(ppp.build())
+        return self._compiled[kind], array.detach().cpu().contiguous().numpy()
 
     def forward(self, bev: torch.Tensor) -> MotionNetOutput:
-        disp, cls, state = _run_openvino(self.compiled, bev)
-        return MotionNetOutput(disp=disp, cls=cls, state=state, relative=self.relative)
+        compiled, array = self._graph(bev)
+        out = compiled(array)
+        disp, cls, state = (torch.from_numpy(out[i]) for i in range(3))
+        disp = disp.unflatten(1, (self.future_steps, 2))
+        return MotionNetOutput(disp=disp, cls=cls, state=state, relative=False)
 
     def postprocessed(
-        self, graph: Callable[[nn.Module], nn.Module]
+        self, jitter: JitterSettings
     ) -> Callable[[torch.Tensor], tuple[torch.Tensor, ...]]:
-        """``bev -> outputs of graph(source)``, that module (the network followed by its
-        jitter suppression and argmax, ``deploy.fast``) quantized and compiled by OpenVINO as
-        one graph with the same calibration clips: no PyTorch operation runs after OpenVINO's
-        (their thread pools would contend for the cores)."""
-        inputs = [bev.float() for bev in self._calibration]
-        compiled = _openvino_int8(graph(self._source[0]), inputs)
-        return lambda bev: tuple(_run_openvino(compiled, bev))
+        """``bev -> (abs_disp [B, S, 2, H, W], cls [B, H, W], state [B, H, W])``: the network
+        (whose motion is absolute already), then the rules of ``suppress_jitter`` and the
+        argmax in numpy on its outputs. (PyTorch's kernels here ran 40 ms where numpy's take 2
+        to 5: its thread pool and OpenVINO's contend for the cores.) ``argmax != 0`` is
+        written as "another logit is larger than logit 0", which is the same with ties."""
+        use_class, use_state, min_norm = jitter.use_class, jitter.use_state, jitter.min_norm
+
+        def run(bev: torch.Tensor) -> tuple[torch.Tensor, ...]:
+            compiled, array = self._graph(bev)
+            out = compiled(array)
+            disp, cls, state = out[0], out[1], out[2]
+            disp = disp.reshape(disp.shape[0], self.future_steps, 2, *disp.shape[2:])
+            keep = np.ones((disp.shape[0], *disp.shape[3:]), dtype=bool)
+            if use_class:
+                keep &= cls[:, 1:].max(axis=1) > cls[:, 0]
+            if use_state:
+                keep &= state[:, 1:].max(axis=1) > state[:, 0]
+            if min_norm is not None:
+                last = disp[:, -1]
+                keep &= np.sqrt(last[:, 0] * last[:, 0] + last[:, 1] * last[:, 1]) > min_norm
+            disp *= keep[:, None, None]
+            labels = (torch.from_numpy(x.argmax(axis=1)) for x in (cls, state))
+            return (torch.from_numpy(disp), *labels)
+
+        return run
 
 
 def quantize_int8(
@@ -244,18 +277,25 @@ def quantize_int8(
     inputs = calibration_inputs(calibration, shape, limit)
     net = net.eval()
     with torch.no_grad():
-        relative = bool(net(inputs[0][:1]).relative)
+        probe = net(inputs[0][:1])
     if backend == "openvino":
-        return OpenVINONetwork(_openvino_int8(_Tupled(net), inputs), relative, net, inputs)
-    return Int8Network(_pt2e_int8(net, inputs, layout or (lambda bev: bev)), relative)
+        return OpenVINONetwork(_openvino_int8(DeploymentGraph(net), inputs), probe.disp.shape[1])
+    return Int8Network(_pt2e_int8(net, inputs, layout or (lambda bev: bev)), bool(probe.relative))
 
 
 def _openvino_int8(graph: nn.Module, inputs: list[torch.Tensor]) -> Any:
-    """``nncf.quantize`` of the converted ``graph`` (``bev -> tuple of tensors``), compiled for
-    the CPU for latency."""
+    """``nncf.quantize`` of the converted ``graph`` (``bev -> tuple of tensors``, float input):
+    the ``openvino.Model``.
+
+    Activation ranges from NNCF's histogram estimator (the range that minimises the
+    quantization error, as PT2E's histogram observer), without NNCF's bias correction: on
+    ``make train``'s model both bring the test metrics closer to fp32 than the min-max ranges
+    with fast bias correction (BENCHMARKS.md, "Deployment")."""
     with _quiet():
         import nncf
         import openvino as ov
+        from nncf.quantization.advanced_parameters import AdvancedQuantizationParameters
+        from nncf.quantization.range_estimator import RangeEstimatorParametersSet
 
         nncf.set_log_level(40)  # errors only: its progress bars would flood the app's output
         example = torch.cat([inputs[0][:1]] * 2).contiguous()
@@ -266,12 +306,24 @@ def _openvino_int8(graph: nn.Module, inputs: list[torch.Tensor]) -> Any:
                 input=[(-1, *example.shape[1:])],  # batch size free
             )
         data = [bev.contiguous().numpy() for bev in inputs]
-        quantized = nncf.quantize(model, nncf.Dataset(data), subset_size=len(data))
-        config = {
-            "PERFORMANCE_HINT": "LATENCY",
-            "INFERENCE_NUM_THREADS": max(1, torch.get_num_threads()),
-        }
-        return ov.Core().compile_model(quantized, "CPU", config)
+        advanced = AdvancedQuantizationParameters(
+            activations_range_estimator_params=RangeEstimatorParametersSet.HISTOGRAM,
+            disable_bias_correction=True,
+        )
+        return nncf.quantize(
+            model, nncf.Dataset(data), subset_size=len(data), advanced_parameters=advanced
+        )
+
+
+def _compile_openvino(model: Any) -> Any:
+    """``model`` compiled for this CPU, for latency, with as many threads as PyTorch uses."""
+    import openvino as ov
+
+    config = {
+        "PERFORMANCE_HINT": "LATENCY",
+        "INFERENCE_NUM_THREADS": max(1, torch.get_num_threads()),
+    }
+    return ov.Core().compile_model(model, "CPU", config)
 
 
 def _pt2e_int8(

@@ -107,6 +107,11 @@ class StreamingPredictor:
             if isinstance(self.predict, FastPredictor)
             else None
         )
+        # The voxels in the memory order the model takes: channels-last for the fast path's
+        # re-laid network, the planar [T, Z, H, W] for the rest (OpenVINO's int8 graph too).
+        self._planar = not (
+            isinstance(self.predict, FastPredictor) and self.predict.settings.channels_last
+        )
         self.history = (self.num_frames - 1) * self.frame_spacing + 1
         self._buffer: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self.history)
 
@@ -152,14 +157,20 @@ class StreamingPredictor:
         moves = [None if pose is frames[-1][1] else global_to_now @ pose for _, pose in frames]
         t1 = time.perf_counter()
         cells = voxeliser.voxel_cells(
-            [pts for pts, _ in frames], self.grid, remove_close=self.remove_close, transforms=moves
+            [pts for pts, _ in frames],
+            self.grid,
+            remove_close=self.remove_close,
+            transforms=moves,
+            planar=self._planar,
         )
-        occ = voxeliser.fill_voxels(cells, self.grid)
+        occ = voxeliser.fill_voxels(cells, self.grid, planar=self._planar)
         height, width, depth = self.grid.shape_xyz
         occupied = np.zeros(height * width, dtype=bool)  # cells of the newest sweep
-        occupied[(cells[-1] // depth) % (height * width)] = True
-        # [1, T, Z, H, W] whose memory is (T, H, W, Z): the fast path's channels-last input.
-        bev = torch.from_numpy(occ).permute(0, 3, 1, 2).unsqueeze(0)
+        newest = cells[-1] if self._planar else cells[-1] // depth
+        occupied[newest % (height * width)] = True
+        bev = torch.from_numpy(occ).unsqueeze(0)  # [1, T, Z, H, W] planar, or ...
+        if not self._planar:  # ... whose memory is (T, H, W, Z): the channels-last input
+            bev = torch.from_numpy(occ).permute(0, 3, 1, 2).unsqueeze(0)
         t2 = time.perf_counter()
         if self._fused is not None:
             disp, cls, state = self._fused(bev)
