@@ -119,7 +119,7 @@ def measure_int8(size: int, rounds: int) -> dict:
         agree[name] = float(same[occupied].float().mean())
         fns[name] = lambda fast=fast, x=x: fast(x)
     log("int8: timing")
-    times = round_robin(fns, rounds, "cpu")
+    times = round_robin(fns, rounds, "cpu", repeat=3)
     return {"size": size, "times": times, "prepare_s": prepare_s, "diffs": diffs, "agree": agree}
 
 
@@ -395,7 +395,9 @@ def render(args, results: dict, started: str, load_start: str) -> str:
             rows.append([name, f"{ms:.1f}", f"{eager / ms:.2f}x", d, agree,
                          f"{r['prepare_s'][name]:.1f}"])  # fmt: skip
         lines += [f"### Inference, batch 1, 5 x 13 x {r['size']} x {r['size']}, CPU", "",
-                  f"Median of {args.rounds} rounds; random weights and occupancy. Eager fp32 "
+                  f"{args.rounds} rounds, each configuration 3 calls in a row per round, "
+                  "the 2nd and 3rd timed (the steady state of a process running one network); "
+                  "median. Random weights and occupancy. Eager fp32 "
                   "takes the float BEV (as the release's); the other paths take the uint8 "
                   "occupancy the voxeliser gives a deployment (`StreamingPredictor`) and cast "
                   "it inside. int8 is calibrated on 8 random clips. Differences: absolute "

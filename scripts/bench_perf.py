@@ -232,16 +232,23 @@ def make_train_step(
     return step
 
 
-def round_robin(fns: dict[str, Callable[[], object]], rounds: int, device) -> dict[str, list]:
-    """Seconds per call of each function, one call of each per round."""
+def round_robin(
+    fns: dict[str, Callable[[], object]], rounds: int, device, repeat: int = 1
+) -> dict[str, list]:
+    """Seconds per call of each function, one call of each per round; with ``repeat`` > 1,
+    ``repeat`` calls of each in a row per round and the first of them left untimed (the steady
+    state of a process that runs one network, not the first call after another network has
+    filled the caches)."""
     times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(rounds):
         for name, fn in fns.items():
-            sync(device)
-            t0 = time.perf_counter()
-            fn()
-            sync(device)
-            times[name].append(time.perf_counter() - t0)
+            for call in range(repeat):
+                sync(device)
+                t0 = time.perf_counter()
+                fn()
+                sync(device)
+                if repeat == 1 or call > 0:
+                    times[name].append(time.perf_counter() - t0)
     return times
 
 
