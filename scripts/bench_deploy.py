@@ -271,6 +271,24 @@ def child_streaming(spec: dict) -> dict:
     }
 
 
+def child_loader(spec: dict) -> dict:
+    """In a fresh process: pair batches per second of the train DataLoader (2 workers) over
+    ``make train``'s cache."""
+    from motionnet_pl.data.datamodule import MotionNetDataModule
+
+    manifest = json.loads((LOADER_CACHE / "manifest.json").read_text())
+    grid = Grid(**manifest["config"]["grid"])
+    dm = MotionNetDataModule(str(LOADER_CACHE), grid=grid.to_dict(), batch_size=spec["pairs"],
+                             num_workers=2, pairs=True, progress=False)  # fmt: skip
+    dm.setup("fit")
+    n, t0 = 0, time.perf_counter()
+    for i, batch in enumerate(dm.train_dataloader()):
+        n += batch["bev"].shape[0]
+        if i >= 16:
+            break
+    return {"grid": grid.H, "pairs_per_s": n / (time.perf_counter() - t0)}
+
+
 def run_child(spec: dict) -> dict:
     proc = subprocess.run(
         [sys.executable, __file__, "--child", json.dumps(spec)],
@@ -357,19 +375,11 @@ def measure_train(size: int, rounds: int, pairs: int, big_pairs: int) -> dict:
             }
     loader = None
     if (LOADER_CACHE / "manifest.json").is_file():
-        from motionnet_pl.data.datamodule import MotionNetDataModule
-
-        manifest = json.loads((LOADER_CACHE / "manifest.json").read_text())
-        grid = Grid(**manifest["config"]["grid"])
-        dm = MotionNetDataModule(str(LOADER_CACHE), grid=grid.to_dict(), batch_size=pairs,
-                                 num_workers=2, pairs=True, progress=False)  # fmt: skip
-        dm.setup("fit")
-        n, t0 = 0, time.perf_counter()
-        for i, batch in enumerate(dm.train_dataloader()):
-            n += batch["bev"].shape[0]
-            if i >= 16:
-                break
-        loader = {"grid": grid.H, "pairs_per_s": n / (time.perf_counter() - t0)}
+        # In a fresh process: forking the DataLoader's workers from this one, after the
+        # OpenVINO, torchao and inductor sections, ended in a segmentation fault of this
+        # process (twice, 2026-12-15; not reproduced by a small script).
+        log("train: DataLoader")
+        loader = run_child({"kind": "loader", "pairs": pairs})
     return {"size": size, "pairs": pairs, "times": times, "memory": memory, "loader": loader}
 
 
@@ -499,7 +509,9 @@ def main(argv=None) -> int:
     os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")
     if args.child:
         spec = json.loads(args.child)
-        fn = child_streaming if spec["kind"] == "streaming" else child_train_memory
+        children = {"streaming": child_streaming, "train_memory": child_train_memory,
+                    "loader": child_loader}  # fmt: skip
+        fn = children[spec["kind"]]
         print(json.dumps(fn(spec)))
         return 0
     sections = [s for s in args.sections.split(",") if s]
