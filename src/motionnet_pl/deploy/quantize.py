@@ -218,11 +218,16 @@ class OpenVINONetwork(nn.Module):
             self._compiled[kind] = _compile_openvino(ppp.build())
         return self._compiled[kind], array.detach().cpu().contiguous().numpy()
 
-    def forward(self, bev: torch.Tensor) -> MotionNetOutput:
+    def _outputs(self, bev: torch.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The graph's outputs on ``bev`` (fresh arrays): ``disp [B, S, 2, H, W]``, ``cls``,
+        ``state``."""
         compiled, array = self._graph(bev)
         out = compiled(array)
-        disp, cls, state = (torch.from_numpy(out[i]) for i in range(3))
-        disp = disp.unflatten(1, (self.future_steps, 2))
+        disp = out[0]
+        return disp.reshape(disp.shape[0], self.future_steps, 2, *disp.shape[2:]), out[1], out[2]
+
+    def forward(self, bev: torch.Tensor) -> MotionNetOutput:
+        disp, cls, state = (torch.from_numpy(x) for x in self._outputs(bev))
         return MotionNetOutput(disp=disp, cls=cls, state=state, relative=False)
 
     def postprocessed(
@@ -236,10 +241,7 @@ class OpenVINONetwork(nn.Module):
         use_class, use_state, min_norm = jitter.use_class, jitter.use_state, jitter.min_norm
 
         def run(bev: torch.Tensor) -> tuple[torch.Tensor, ...]:
-            compiled, array = self._graph(bev)
-            out = compiled(array)
-            disp, cls, state = out[0], out[1], out[2]
-            disp = disp.reshape(disp.shape[0], self.future_steps, 2, *disp.shape[2:])
+            disp, cls, state = self._outputs(bev)
             keep = np.ones((disp.shape[0], *disp.shape[3:]), dtype=bool)
             if use_class:
                 keep &= cls[:, 1:].max(axis=1) > cls[:, 0]

@@ -168,9 +168,8 @@ class StreamingPredictor:
         occupied = np.zeros(height * width, dtype=bool)  # cells of the newest sweep
         newest = cells[-1] if self._planar else cells[-1] // depth
         occupied[newest % (height * width)] = True
-        bev = torch.from_numpy(occ).unsqueeze(0)  # [1, T, Z, H, W] planar, or ...
-        if not self._planar:  # ... whose memory is (T, H, W, Z): the channels-last input
-            bev = torch.from_numpy(occ).permute(0, 3, 1, 2).unsqueeze(0)
+        # [1, T, Z, H, W], planar or with the memory (T, H, W, Z) of the channels-last input
+        bev = torch.from_numpy(occ if self._planar else occ.transpose(0, 3, 1, 2))[None]
         t2 = time.perf_counter()
         if self._fused is not None:
             disp, cls, state = self._fused(bev)
