@@ -186,3 +186,23 @@ def test_datamodule_generates_preprocesses_and_batches(tmp_path):
     MotionNetDataModule(cache_dir=str(tmp_path / "cache"), grid=grid).setup()
     with pytest.raises(CacheError, match="num_frames=5, requested 3"):
         MotionNetDataModule(cache_dir=str(tmp_path / "cache"), grid=grid, num_frames=3).setup()
+
+
+def test_calibration_clips_are_spread_over_the_train_split(tmp_path):
+    from motionnet_pl.data.dataset import calibration_clips
+
+    ids = [f"s-{scene}_00{k}0" for scene in "abc" for k in (3, 4)]  # 3 scenes, 2 keyframes each
+    for n, cid in enumerate(ids):
+        cache.write_clip(cache.clip_path(tmp_path, "train", cid), _clip(0.1 * (n + 1), 5))
+    config = {"grid": GRID.to_dict(), "num_frames": T, "future_steps": F}
+    manifest = {
+        "config": config,
+        "fingerprint": cache.fingerprint(config),
+        "splits": {"train": {"clips": ids, "pairs": []}},
+    }
+    cache.write_manifest(tmp_path, manifest)
+    picked = [c["clip_id"] for c in calibration_clips(tmp_path, 3)]
+    assert picked == ["s-a_0030", "s-b_0030", "s-c_0030"]  # every scene, not the first two
+    assert [c["clip_id"] for c in calibration_clips(tmp_path, 10)] == ids  # all there are
+    first = next(iter(calibration_clips(tmp_path, 1)))
+    assert tuple(first["bev"].shape) == (1, T, GRID.Z, GRID.H, GRID.W)

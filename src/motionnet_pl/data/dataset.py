@@ -175,18 +175,19 @@ class ClipDataset(Dataset):
 
 
 def calibration_clips(cache_dir: str | Path, limit: int, manifest: dict | None = None):
-    """The first ``limit`` keyframe clips of the train split of a cache, in cache order, as
-    ``{"bev" [1, T, Z, H, W], "clip_id"}``: what int8 calibrates on. ``CacheError`` naming the
-    cache when it has no train clip."""
+    """``limit`` keyframe clips of the train split of a cache, evenly spaced over it in cache
+    order (every scene, not the first few), as ``{"bev" [1, T, Z, H, W], "clip_id"}``: what
+    int8 calibrates on. ``CacheError`` naming the cache when it has no train clip."""
     manifest = load_cache(cache_dir) if manifest is None else manifest
     if not manifest["splits"].get("train", {}).get("clips"):
         raise CacheError(
             f"cache at {cache_dir}: no train clips to calibrate int8 on "
             "(preprocess the train split, or pass calibration clips)"
         )
-    train = ClipDataset(cache_dir, "train", manifest=manifest, clips="keyframes", limit=limit)
-    for i in range(len(train)):
-        item = train[i]
+    train = ClipDataset(cache_dir, "train", manifest=manifest, clips="keyframes")
+    count = min(limit, len(train))
+    for k in range(count):
+        item = train[k * len(train) // count]
         yield {"bev": item["bev"][None], "clip_id": item["clip_id"]}
 
 

@@ -143,8 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def calibration_settings(cache_dir: str | None, settings) -> dict:
-    """``compile_for_inference`` arguments of ``--precision int8``: the first train clips of
-    ``cache_dir`` and the input shape they must have (the model's grid and frames)."""
+    """``compile_for_inference`` arguments of ``--precision int8``: clips spread over the train
+    split of ``cache_dir`` and the input shape they must have (the model's grid and frames)."""
     from motionnet_pl.data.dataset import calibration_clips
     from motionnet_pl.deploy.quantize import CALIBRATION_CLIPS, Int8Error
 

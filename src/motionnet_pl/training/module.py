@@ -48,7 +48,7 @@ class MotionNetModule(L.LightningModule):
             ``motionnet_pl.deploy.fast.compile_for_inference`` keyword arguments (``precision``,
             ``compile``, ...; ``speed.inference``), applied to the network at the start of each
             test epoch. None (default): test with ``forward``. ``precision: int8`` calibrates
-            on the first ``calibration_clips`` clips of the datamodule's train split (its
+            on ``calibration_clips`` clips spread over the datamodule's train split (its
             grid the model's).
         mgda: an MGDA hook (``motionnet_pl.optim.MGDA``) or None. With it, the terms are
             grouped into tasks by their ``task`` attribute (default: their name) and the tasks
