@@ -158,12 +158,9 @@ def tiny_batch(b: int = 2, t: int = 5, z: int = 13, h: int = 16, w: int = 16) ->
     }
 
 
-def random_bn_model(seed: int = 0) -> nn.Module:
-    """The release network with random BatchNorm statistics and affines (so folding matters)."""
-    from motionnet_pl.checkpoints.official import build_official_architecture
-
-    torch.manual_seed(seed)
-    model = build_official_architecture()
+def randomise_batchnorm(model: nn.Module) -> nn.Module:
+    """``model`` in eval mode with random BatchNorm statistics and affines (so folding matters),
+    drawn from torch's global generator."""
     for m in model.modules():
         if isinstance(m, nn.modules.batchnorm._BatchNorm):
             m.running_mean.uniform_(-0.2, 0.2)
@@ -171,6 +168,14 @@ def random_bn_model(seed: int = 0) -> nn.Module:
             m.weight.data.uniform_(0.5, 1.5)
             m.bias.data.uniform_(-0.1, 0.1)
     return model.eval()
+
+
+def random_bn_model(seed: int = 0) -> nn.Module:
+    """The release network with random BatchNorm statistics and affines (so folding matters)."""
+    from motionnet_pl.checkpoints.official import build_official_architecture
+
+    torch.manual_seed(seed)
+    return randomise_batchnorm(build_official_architecture())
 
 
 class Payload:

@@ -38,22 +38,26 @@ def _clip(offset: float, instance: int) -> dict[str, np.ndarray]:
     }
 
 
+def _write_manifest(root, splits: dict) -> None:
+    """The manifest of a cache at ``root`` of this file's grid and frames with ``splits``."""
+    config = {"grid": GRID.to_dict(), "num_frames": T, "future_steps": F}
+    manifest = {"config": config, "fingerprint": cache.fingerprint(config), "splits": splits}
+    cache.write_manifest(root, manifest)
+
+
 @pytest.fixture()
 def small_cache(tmp_path):
     ids = ["s-a_0030", "s-a_0031", "s-a_0040", "s-a_0041"]
     for n, cid in enumerate(ids):
         cache.write_clip(cache.clip_path(tmp_path, "train", cid), _clip(0.1 * (n + 1), 5))
     cache.write_clip(cache.clip_path(tmp_path, "val", "s-b_0030"), _clip(0.5, 2))
-    config = {"grid": GRID.to_dict(), "num_frames": T, "future_steps": F}
-    manifest = {
-        "config": config,
-        "fingerprint": cache.fingerprint(config),
-        "splits": {
+    _write_manifest(
+        tmp_path,
+        {
             "train": {"clips": ["s-a_0030", "s-a_0040"], "pairs": [ids[:2], ids[2:]]},
             "val": {"clips": ["s-b_0030"], "pairs": []},
         },
-    }
-    cache.write_manifest(tmp_path, manifest)
+    )
     return tmp_path
 
 
@@ -194,13 +198,7 @@ def test_calibration_clips_are_spread_over_the_train_split(tmp_path):
     ids = [f"s-{scene}_00{k}0" for scene in "abc" for k in (3, 4)]  # 3 scenes, 2 keyframes each
     for n, cid in enumerate(ids):
         cache.write_clip(cache.clip_path(tmp_path, "train", cid), _clip(0.1 * (n + 1), 5))
-    config = {"grid": GRID.to_dict(), "num_frames": T, "future_steps": F}
-    manifest = {
-        "config": config,
-        "fingerprint": cache.fingerprint(config),
-        "splits": {"train": {"clips": ids, "pairs": []}},
-    }
-    cache.write_manifest(tmp_path, manifest)
+    _write_manifest(tmp_path, {"train": {"clips": ids, "pairs": []}})
     picked = [c["clip_id"] for c in calibration_clips(tmp_path, 3)]
     assert picked == ["s-a_0030", "s-b_0030", "s-c_0030"]  # every scene, not the first two
     assert [c["clip_id"] for c in calibration_clips(tmp_path, 10)] == ids  # all there are

@@ -18,7 +18,7 @@ from motionnet_pl.evaluation.metrics import MotionNetMetrics
 from motionnet_pl.models.blocks import ConvBnReLU2d
 from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.models.postprocess import suppress_jitter
-from tests.helpers import random_bev, random_bn_model
+from tests.helpers import random_bev, random_bn_model, randomise_batchnorm
 
 # bf16 tolerance on every output: 2 % of the largest eager magnitude of that output.
 BF16_REL_TOL = 0.02
@@ -235,14 +235,7 @@ def _backbone_network(choice: str) -> nn.Module:
     from motionnet_pl.builders import build_module
 
     torch.manual_seed(0)
-    net = build_module(backbone_config(choice, *SMALL)).net
-    for m in net.modules():
-        if isinstance(m, nn.modules.batchnorm._BatchNorm):
-            m.running_mean.uniform_(-0.2, 0.2)
-            m.running_var.uniform_(0.5, 2.0)
-            m.weight.data.uniform_(0.5, 1.5)
-            m.bias.data.uniform_(-0.1, 0.1)
-    return net.eval()
+    return randomise_batchnorm(build_module(backbone_config(choice, *SMALL)).net)
 
 
 def _assert_outputs_close(got: MotionNetOutput, want: MotionNetOutput, atol: float = 1e-4):

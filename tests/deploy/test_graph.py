@@ -13,22 +13,13 @@ from motionnet_pl.models.backbones.stpn import STPN
 from motionnet_pl.models.blocks import TemporalConvBnReLU
 from motionnet_pl.models.heads import MotionNetHeads
 from motionnet_pl.models.motionnet import MotionNet
-from tests.helpers import random_bev, random_bn_model
-
-
-def _randomised(net: nn.Module) -> nn.Module:
-    torch.manual_seed(3)
-    for m in net.modules():
-        if isinstance(m, nn.modules.batchnorm._BatchNorm):
-            m.running_mean.uniform_(-0.2, 0.2)
-            m.running_var.uniform_(0.5, 2.0)
-    return net.eval()
+from tests.helpers import random_bev, random_bn_model, randomise_batchnorm
 
 
 def _small(fusion: str = "mid", block: str = "stc", **heads) -> nn.Module:
     torch.manual_seed(0)
     backbone = STPN(channels=(8, 16, 16, 32, 32), fusion=fusion, block=block)
-    return _randomised(MotionNet(backbone, MotionNetHeads(in_channels=8, **heads)))
+    return randomise_batchnorm(MotionNet(backbone, MotionNetHeads(in_channels=8, **heads)))
 
 
 def _assert_same(net: nn.Module, bev: torch.Tensor, rewrites: list[str]) -> None:
