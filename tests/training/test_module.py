@@ -110,6 +110,8 @@ def test_channels_last_module_trains_like_the_plain_one():
     assert fast.net.backbone.stem[0].conv.weight.is_contiguous(memory_format=torch.channels_last)
     batch = {k: v.double() if torch.is_tensor(v) and v.is_floating_point() else v
              for k, v in tiny_batch().items()}  # fmt: skip
+    out = fast(batch["bev"])  # handed to the loss terms in contiguous memory again
+    assert out.disp.is_contiguous() and out.cls.is_contiguous() and out.state.is_contiguous()
     (l1, g1), (l2, g2) = _loss_and_grads(plain, batch), _loss_and_grads(fast, batch)
     torch.testing.assert_close(l2, l1, atol=1e-10, rtol=1e-10)
     for name in g1:

@@ -22,7 +22,7 @@ import torch.nn.functional as F
 
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.losses.base import LossTerm, check_shape
-from motionnet_pl.models.output import MotionNetOutput
+from motionnet_pl.models.output import MotionNetOutput, cumsum_steps
 
 
 def _pair_of(term: LossTerm, batch: dict[str, Any]) -> tuple[dict[str, Any], MotionNetOutput]:
@@ -378,8 +378,8 @@ class BackgroundTemporalLoss(LossTerm):
         for key in ("sensor_to_global",):
             check_shape(self.name, f"batch[{key!r}]", batch[key], (b, 4, 4))
             check_shape(self.name, f"batch['pair'][{key!r}]", pair[key], (b, 4, 4))
-        cum1 = torch.cumsum(rel1[:, 1:], dim=1)  # [B, S-1, 2, H, W]
-        cum2 = torch.cumsum(rel2[:, :-1], dim=1)
+        cum1 = cumsum_steps(rel1[:, 1:])  # [B, S-1, 2, H, W]
+        cum2 = cumsum_steps(rel2[:, :-1])
         cls1 = _one_hot_class(batch["cat"].to(rel1.dtype), batch["non_empty"])
         cls2 = _one_hot_class(pair["cat"].to(rel1.dtype), pair["non_empty"])
         if self.warp == "release":

@@ -2,6 +2,15 @@
 
 Layouts: per-frame 2D features are ``[N, C, H, W]``; sequences of frames are ``[B, T, C, H, W]``
 (oldest frame first), folded to ``[B * T, C, H, W]`` for 2D convolutions.
+
+``relu`` and ``upsample2x`` are the blocks' ReLU and nearest x2 upsampling. Eagerly they are
+``F.relu`` and ``F.interpolate``. While ``torch.compile`` traces a graph that autograd will
+differentiate, they switch to forms with the same values and gradients that inductor's CPU code
+runs faster in training. Inductor saves a ReLU's mask as a bool tensor and writes and reads it
+through a slow generic vector path; ``relu`` instead takes its gradient from the sign of its
+output, which is saved anyway. The upsampling's backward lowers to a scatter-add;
+``upsample2x`` is a broadcast instead, so its backward is a sum over each 2 x 2 block.
+(BENCHMARKS.md, "Training step".)
 """
 
 from __future__ import annotations
@@ -9,6 +18,46 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+
+def _tracing_for_autograd(x: torch.Tensor) -> bool:
+    """Whether ``torch.compile`` (not ``torch.export``) traces ``x`` for a backward pass."""
+    return (
+        torch.compiler.is_compiling()
+        and not torch.compiler.is_exporting()
+        and torch.is_grad_enabled()
+        and x.requires_grad
+    )
+
+
+class _ReLUFromOutput(torch.autograd.Function):
+    """ReLU whose backward multiplies by the sign of its output (1 where ``x > 0``, else 0):
+    the gradient of ``F.relu``, with no bool mask saved."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        y = torch.relu(x)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return grad * torch.sign(y)
+
+
+def relu(x: torch.Tensor) -> torch.Tensor:
+    """``F.relu(x)``; under ``torch.compile`` for training the mask-free form (module docstring)."""
+    return _ReLUFromOutput.apply(x) if _tracing_for_autograd(x) else F.relu(x)
+
+
+def upsample2x(x: torch.Tensor) -> torch.Tensor:
+    """Nearest x2 upsampling ``[N, C, H, W] -> [N, C, 2H, 2W]`` (``F.interpolate``); under
+    ``torch.compile`` for training as a broadcast (module docstring)."""
+    if not _tracing_for_autograd(x):
+        return F.interpolate(x, scale_factor=2.0, mode="nearest")
+    n, c, h, w = x.shape
+    return x[:, :, :, None, :, None].expand(n, c, h, 2, w, 2).reshape(n, c, 2 * h, 2 * w)
 
 
 class ConvBnReLU2d(nn.Module):
@@ -25,7 +74,7 @@ class ConvBnReLU2d(nn.Module):
         self.bn = nn.BatchNorm2d(out_channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.relu(self.bn(self.conv(x)))
+        return relu(self.bn(self.conv(x)))
 
 
 def conv_stack(
@@ -78,7 +127,7 @@ class TemporalConvBnReLU(nn.Module):
         cells = x.permute(0, 2, 1, 3, 4).flatten(3)
         weight = self.conv.weight.squeeze(-1)
         y = F.conv2d(cells, weight, self.conv.bias).unflatten(3, (height, width))
-        y = F.relu(self.bn(y))
+        y = relu(self.bn(y))
         return y.permute(0, 2, 1, 3, 4)
 
 
@@ -126,7 +175,7 @@ class DecoderLevel(nn.Module):
         self.convs = conv_stack(deep_channels + lateral_channels, out_channels, num_convs)
 
     def forward(self, deep: torch.Tensor, lateral: torch.Tensor) -> torch.Tensor:
-        up = F.interpolate(deep, scale_factor=2.0, mode="nearest")
+        up = upsample2x(deep)
         return self.convs(torch.cat((up, lateral), dim=1))
 
 

@@ -9,6 +9,7 @@ all 2B clips, and the terms that set ``needs_pair`` get clip 1's half with the s
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -25,6 +26,15 @@ from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.models.postprocess import JitterSettings, suppress_jitter
 
 
+def _run_net(net: nn.Module, channels_last: bool, bev: torch.Tensor) -> MotionNetOutput:
+    """``net(bev)``. A channels-last network gets the BEV in channels-last memory and gives its
+    outputs back in contiguous memory, where the loss terms run faster; when the module
+    compiles, both copies are inside the compiled graph (fused with the casts there)."""
+    if not channels_last:
+        return net(bev)
+    return net(bev_channels_last(bev)).contiguous()
+
+
 class MotionNetModule(L.LightningModule):
     """Training, validation and test of a MotionNet-style network.
 
@@ -38,7 +48,8 @@ class MotionNetModule(L.LightningModule):
         metrics: ``MotionNetMetrics`` keyword arguments (``border``, ...).
         speed_warmup: test batches of size 1 skipped before timing inference.
         channels_last: keep the convolution weights and the BEV input in channels-last memory
-            order (oneDNN's native layout on CPU, tensor cores' on GPU; ``speed.channels_last``).
+            order (oneDNN's native layout on CPU, tensor cores' on GPU; ``speed.channels_last``);
+            the network's outputs are made contiguous again for the loss terms.
         compile: ``torch.compile`` the network's forward (and so its backward) for training
             and evaluation: False, True or a mapping of ``torch.compile`` keyword arguments
             (``speed.compile``). The state dict keeps the plain network's names.
@@ -82,7 +93,11 @@ class MotionNetModule(L.LightningModule):
         # Static shapes unless asked otherwise: training, validation and test batches have
         # fixed sizes, a graph each.
         options = {"dynamic": False, **(dict(compile) if isinstance(compile, Mapping) else {})}
-        self.__dict__["_compiled_net"] = torch.compile(net, **options) if compile else None
+        self.__dict__["_compiled_net"] = (
+            torch.compile(functools.partial(_run_net, net, self.channels_last), **options)
+            if compile
+            else None
+        )
         self.inference_cfg = dict(inference) if inference is not None else None
         self.fused_optimizer = bool(fused_optimizer)
         self.__dict__["_fast_predictor"] = None
@@ -119,7 +134,9 @@ class MotionNetModule(L.LightningModule):
     # ------------------------------------------------------------------ forward
     def forward(self, bev: torch.Tensor) -> MotionNetOutput:
         compiled = self.__dict__["_compiled_net"]
-        return (self.net if compiled is None else compiled)(self._layout(bev))
+        if compiled is not None:
+            return compiled(bev)
+        return _run_net(self.net, self.channels_last, bev)
 
     def _layout(self, bev: torch.Tensor) -> torch.Tensor:
         return bev_channels_last(bev) if self.channels_last else bev
@@ -179,7 +196,10 @@ class MotionNetModule(L.LightningModule):
             scales: dict[str, torch.Tensor] = {}
         else:
             feats = self.net.backbone(self._layout(joint["bev"]))
-            values = self._train_values(self.net.heads(feats), joint, batch)
+            heads = self.net.heads(feats)
+            values = self._train_values(
+                heads.contiguous() if self.channels_last else heads, joint, batch
+            )
             tasks: dict[str, torch.Tensor] = {}
             for t in self.loss_terms:
                 task = self._task_of(t)

@@ -30,10 +30,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from motionnet_pl.models.blocks import ConvBnReLU2d, EncoderLevel, per_frame
+from motionnet_pl.models.blocks import ConvBnReLU2d, EncoderLevel, per_frame, relu
 
 BlockFactory = Callable[..., nn.Module]
 """``factory(in_channels, out_channels, temporal_kernel, num_convs=2, stride=2) -> nn.Module``."""
@@ -73,7 +72,7 @@ class ConvBnReLU3d(nn.Module):
         self.bn = nn.BatchNorm3d(out_channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.relu(self.bn(self.conv(x)))
+        return relu(self.bn(self.conv(x)))
 
 
 class _Conv3dBlock(nn.Module):
