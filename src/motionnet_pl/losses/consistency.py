@@ -14,7 +14,7 @@ order. Shapes never depend on the data, so nothing synchronises host and device.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
@@ -114,15 +114,26 @@ class _Segments:
             nxt_count > 0
         )
 
-    def sorted_values(self, values: torch.Tensor) -> torch.Tensor:
-        """[C, B, S, 2, H, W] -> [M, S * 2] in sorted order."""
-        c, b, s, two, h, w = values.shape
-        flat = values.permute(1, 0, 4, 5, 2, 3).reshape(b * c * h * w, s * two)
-        return flat[self.order]
+    def sorted_values(self, clips: Sequence[torch.Tensor]) -> torch.Tensor:
+        """The C clips' fields ``[B, S, 2, H, W]`` -> ``[M, S * 2]`` fp32 in sorted order.
+
+        Gathered from each field where it lies: stacking the clips and laying the cells out as
+        rows first would copy every cell, and most cells are background."""
+        c = len(clips)
+        b, s, two, h, w = clips[0].shape
+        order = self.order
+        sample = torch.div(order, c * h * w, rounding_mode="floor")
+        clip = torch.div(order, h * w, rounding_mode="floor") % c
+        row, col = torch.div(order % (h * w), w, rounding_mode="floor"), order % w
+        vals = clips[0][sample, :, :, row, col]  # [M, S, 2]
+        for k in range(1, c):
+            vals = torch.where((clip == k)[:, None, None], clips[k][sample, :, :, row, col], vals)
+        return vals.reshape(-1, s * two).float()
 
 
 def _stack_clips(term: LossTerm, outputs: MotionNetOutput, batch: dict[str, Any], pairs: bool):
-    """Relative offsets [C, B, S, 2, H, W] and instance maps [C, B, H, W] of the clips used."""
+    """The relative offsets ``[B, S, 2, H, W]`` of each clip used (a list of C) and their
+    instance maps ``[C, B, H, W]``."""
     rel = outputs.relative_disp()
     b, s, _, h, w = rel.shape
     check_shape(term.name, "outputs.disp", rel, (b, s, 2, h, w))
@@ -135,7 +146,7 @@ def _stack_clips(term: LossTerm, outputs: MotionNetOutput, batch: dict[str, Any]
         check_shape(term.name, "batch['pair']['instance']", pair["instance"], (b, h, w))
         rels.append(rel2)
         insts.append(pair["instance"])
-    return torch.stack(rels), torch.stack(insts)
+    return rels, torch.stack(insts)
 
 
 class SpatialConsistencyLoss(LossTerm):
@@ -164,7 +175,7 @@ class SpatialConsistencyLoss(LossTerm):
     def forward(self, outputs: MotionNetOutput, batch: dict[str, Any]) -> torch.Tensor:
         rel, inst = _stack_clips(self, outputs, batch, self.pairs)
         segs = _Segments(inst)
-        vals = segs.sorted_values(rel.float())  # fp32 sums, also under bf16 autocast
+        vals = segs.sorted_values(rel)  # fp32 sums, also under bf16 autocast
         diff = F.smooth_l1_loss(vals[1:], vals[:-1], reduction="none", beta=1.0).mean(dim=1)
         diff = torch.where(segs.same, diff, diff.new_zeros(()))
         pair_seg = segs.seg[1:]
@@ -201,7 +212,7 @@ class ForegroundTemporalLoss(LossTerm):
     def forward(self, outputs: MotionNetOutput, batch: dict[str, Any]) -> torch.Tensor:
         rel, inst = _stack_clips(self, outputs, batch, pairs=True)
         segs = _Segments(inst)
-        vals = segs.sorted_values(rel.float())  # fp32 sums, also under bf16 autocast
+        vals = segs.sorted_values(rel)  # fp32 sums, also under bf16 autocast
         m, k = vals.shape
         inst_sorted = inst.permute(1, 0, 2, 3).reshape(-1)[segs.order] > 0
         vals = torch.where(inst_sorted[:, None], vals, vals.new_zeros(()))
