@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import sys
 from typing import Any
 
@@ -11,6 +12,8 @@ from motionnet_pl.apps import run_hydra_app
 from motionnet_pl.builders import build_loggers, fit_and_test, print_config, validate_job_config
 from motionnet_pl.errors import ConfigError
 from motionnet_pl.utils.moved import moved_names
+
+log = logging.getLogger(__name__)
 
 
 def train(cfg: DictConfig) -> dict[str, Any]:
@@ -29,6 +32,18 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         return _train(cfg)
 
 
+def apply_process_settings(cfg: DictConfig) -> None:
+    """What the training process sets for itself: ``speed.keep_freed_memory`` tells glibc to
+    keep freed memory (``utils.malloc``: a training step otherwise page-faults in its buffers
+    every time; BENCHMARKS.md). A C library other than glibc gets a warning and nothing."""
+    if not (cfg.get("speed") or {}).get("keep_freed_memory", False):
+        return
+    from motionnet_pl.utils.malloc import keep_freed_memory
+
+    if not keep_freed_memory():
+        log.warning("speed.keep_freed_memory: not applied (the C library is not glibc)")
+
+
 def _train(cfg: DictConfig) -> dict[str, Any]:
     from motionnet_pl.tracking.runs import record_failure, record_kill
     from motionnet_pl.training import signals
@@ -37,6 +52,7 @@ def _train(cfg: DictConfig) -> dict[str, Any]:
 
     validate_job_config(cfg)  # before any run is opened or file written
     print_config(cfg)
+    apply_process_settings(cfg)
     ckpt_path = run_id = weights = source = None
     init_from = cfg.get("init_from") not in (None, "")
     if init_from and (str(cfg.get("ckpt_path")) != "last" or not cfg.get("train", True)):

@@ -287,3 +287,26 @@ def test_mgda_balances_the_tasks_of_the_same_2b_batch():
     assert seen == [[(4, 32, 16, 16)]]  # one shared feature map of all 2B clips
     bns = [m for m in module.net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
     assert all(m.num_batches_tracked.item() == 1 for m in bns)
+
+
+def test_keep_freed_memory_is_set_by_the_training_process_when_asked(monkeypatch, caplog):
+    """``speed.keep_freed_memory`` (on in ``speed=fast``): the train app applies
+    ``utils.malloc.keep_freed_memory`` to its own process, and says so when it cannot."""
+    from motionnet_pl import train as train_app
+    from motionnet_pl.config.schema import validate_config
+    from motionnet_pl.errors import ConfigError
+    from motionnet_pl.utils import malloc
+    from tests.helpers import compose_train
+
+    calls = []
+    monkeypatch.setattr(malloc, "keep_freed_memory", lambda: calls.append(1) or False)
+    train_app.apply_process_settings(compose_train("trainer=cpu"))
+    assert calls == []
+    cfg = compose_train("speed=fast", "trainer=cpu")
+    assert cfg.speed.keep_freed_memory is True
+    with caplog.at_level("WARNING", logger="motionnet_pl.train"):
+        train_app.apply_process_settings(cfg)
+    assert calls == [1]
+    assert "speed.keep_freed_memory: not applied" in caplog.text
+    with pytest.raises(ConfigError, match="speed.keep_freed_memory"):
+        validate_config(compose_train("speed.keep_freed_memory=maybe"))

@@ -201,6 +201,7 @@ class SpeedSchema:
     channels_last: bool
     compile: bool | dict[str, Any]
     fused_optimizer: bool
+    keep_freed_memory: bool
     inference: InferenceSchema | None
 
 

@@ -7,7 +7,8 @@ page-faulting (and zeroing) megabytes it had last time: in ``StreamingPredictor`
 a median 512 and up to 15,000 minor faults per sweep, and several milliseconds. After
 ``keep_freed_memory()`` the process keeps what it freed (up to ``trim_threshold``) and the
 faults drop to zero (BENCHMARKS.md, streaming). It changes the whole process, so the library
-never calls it on its own: applications opt in.
+never calls it on its own: applications opt in (``motionnet-predict``; ``motionnet-train`` with
+``speed.keep_freed_memory``, on in ``speed=fast``).
 """
 
 from __future__ import annotations
