@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -73,8 +73,11 @@ class MotionNetOutput:
     def contiguous(self) -> MotionNetOutput:
         """The same output with each tensor in contiguous (NCHW) memory, e.g. after a
         channels-last network: the loss terms' element-wise passes run faster on it."""
-        return MotionNetOutput(
-            self.disp.contiguous(), self.cls.contiguous(), self.state.contiguous(), self.relative
+        return replace(
+            self,
+            disp=self.disp.contiguous(),
+            cls=self.cls.contiguous(),
+            state=self.state.contiguous(),
         )
 
     def split(self, n: int) -> tuple[MotionNetOutput, MotionNetOutput]:
