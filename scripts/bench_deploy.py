@@ -384,7 +384,7 @@ def measure_train(size: int, rounds: int, pairs: int, big_pairs: int) -> dict:
 
 
 # --------------------------------------------------------------------------------- rendering
-def render(args, results: dict, started: str, load_start: str) -> str:
+def render(args, results: dict, started: str, load_start: str, skipped: dict) -> str:
     lines = [
         "## Deployment: int8, sparse stem, streaming, pair-batch training "
         "(scripts/bench_deploy.py)",
@@ -394,6 +394,8 @@ def render(args, results: dict, started: str, load_start: str) -> str:
         f"{load_start}, at end {load_text()} (ratios are measured round-robin in one process).",
         "",
     ]
+    for name, what in skipped.items():
+        lines += [f"Section `{name}` not measured: it needs {what} (run `make train` first).", ""]
     r = results.get("int8")
     if r:
         eager = median_ms(r["times"]["eager fp32"])
@@ -525,6 +527,8 @@ def main(argv=None) -> int:
     started = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
     load_start = load_text()
     results: dict = {}
+    needs = {"accuracy": "`make train`'s checkpoint and its cache", "streaming":
+             f"the synthetic world {WORLD.relative_to(ROOT)}"}  # fmt: skip
     if "int8" in sections:
         results["int8"] = measure_int8(size, args.rounds)
     if "accuracy" in sections and not args.quick:
@@ -536,7 +540,11 @@ def main(argv=None) -> int:
     if "train" in sections:
         results["train"] = measure_train(size, args.train_rounds, 1 if args.quick else 2,
                                          2 if args.quick else 8)  # fmt: skip
-    text = render(args, results, started, load_start)
+    skipped = {k: needs[k] for k in sections if k in needs and results.get(k) is None
+               and not (k == "accuracy" and args.quick)}  # fmt: skip
+    for name, what in skipped.items():
+        log(f"{name}: skipped, it needs {what} (run `make train` first)")
+    text = render(args, results, started, load_start, skipped)
     if args.out:
         Path(args.out).write_text(text)
     if args.merge:

@@ -591,7 +591,7 @@ def train_table(res: dict) -> str:
     return "\n\n".join(parts)
 
 
-def render(args, results: dict, started: str, load_start: str) -> str:
+def render(args, results: dict, started: str, load_start: str, skipped: dict) -> str:
     lines = [
         "## Performance: fast inference, training, streaming (scripts/bench_perf.py)",
         "",
@@ -603,6 +603,8 @@ def render(args, results: dict, started: str, load_start: str) -> str:
         "round-robin in one process).",
         "",
     ]
+    for name, what in skipped.items():
+        lines += [f"Section `{name}` not measured: it needs {what} (run `make train` first).", ""]
     if "inference" in results:
         r = results["inference"]
         lines += [
@@ -792,7 +794,14 @@ def main(argv=None) -> int:
         results["memory"] = measure_memory(args.size)
     if "gpu" in sections:
         results["gpu"] = measure_gpu(args.size, args.rounds * 3)
-    text = render(args, results, started, load_start)
+    needs = {"accuracy": "`make train`'s checkpoint and its cache",
+             "loader": f"`make train`'s cache {LOADER_CACHE.relative_to(ROOT)}",
+             "streaming": f"the synthetic world {WORLD.relative_to(ROOT)}"}  # fmt: skip
+    skipped = {k: needs[k] for k in sections if k in needs and results.get(k) is None
+               and not (k == "accuracy" and args.quick)}  # fmt: skip
+    for name, what in skipped.items():
+        log(f"{name}: skipped, it needs {what} (run `make train` first)")
+    text = render(args, results, started, load_start, skipped)
     if args.merge:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from bench_merge import merge_region

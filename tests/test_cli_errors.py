@@ -135,7 +135,7 @@ def test_argparse_tools_refuse_bad_input_in_one_line(
     ("parser", "default"),
     [
         (export.build_parser, "(default: 256)"),
-        (predict.build_parser, "(default: bf16)"),
+        (predict.build_parser, "(default: auto)"),
         (data_cli._parser, "motionnet-data"),
     ],
 )

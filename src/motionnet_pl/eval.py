@@ -18,6 +18,7 @@ from motionnet_pl.builders import (
     run_test_and_report,
     validate_job_config,
 )
+from motionnet_pl.training.precision import resolve_precision
 
 
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
@@ -47,6 +48,7 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
         apply_checkpoint_config(cfg, ckpt, job_overrides())
     validate_job_config(cfg)  # before any run is opened or file written
     check_fits(ckpt, cfg.model, fmt)  # another architecture: one line, before the run
+    resolve_precision(cfg)  # speed.precision=auto: what this machine runs fast
     print_config(cfg)
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)

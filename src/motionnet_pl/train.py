@@ -48,9 +48,11 @@ def _train(cfg: DictConfig) -> dict[str, Any]:
     from motionnet_pl.tracking.runs import record_failure, record_kill
     from motionnet_pl.training import signals
     from motionnet_pl.training.checkpointing import resolve_resume
+    from motionnet_pl.training.precision import resolve_precision
     from motionnet_pl.training.resume import resolve_init
 
     validate_job_config(cfg)  # before any run is opened or file written
+    resolve_precision(cfg)  # speed.precision=auto: what this machine runs fast
     print_config(cfg)
     apply_process_settings(cfg)
     ckpt_path = run_id = weights = source = None

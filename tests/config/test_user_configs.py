@@ -67,9 +67,9 @@ def test_trainer_presets(trainer, accelerator, extra):
     [
         ([], "32-true", False, False),
         (["speed=bf16"], "bf16-mixed", False, False),
-        (["speed=fast"], "bf16-mixed", True, True),
+        (["speed=fast"], "auto", True, True),  # the train app resolves it (training.precision)
         (["trainer=bf16"], "bf16-mixed", False, False),  # the old route: speed=bf16
-        (["trainer=gpu", "speed=fast"], "bf16-mixed", True, True),
+        (["trainer=gpu", "speed=fast"], "auto", True, True),
         (["speed.precision=16-mixed"], "16-mixed", False, False),
     ],
 )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import pytest
 import torch
@@ -18,6 +19,7 @@ from motionnet_pl.evaluation.metrics import MotionNetMetrics
 from motionnet_pl.models.blocks import ConvBnReLU2d
 from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.models.postprocess import suppress_jitter
+from motionnet_pl.utils import hardware
 from tests.helpers import random_bev, random_bn_model, randomise_batchnorm
 
 # bf16 tolerance on every output: 2 % of the largest eager magnitude of that output.
@@ -102,6 +104,7 @@ def test_compile_for_inference_sets_frame_by_frame_on_the_copy_only():
     torch.testing.assert_close(fast(bev).disp, plain(bev).disp, rtol=0, atol=1e-6)
 
 
+@pytest.mark.filterwarnings("ignore::motionnet_pl.utils.hardware.SlowPrecisionWarning")
 def test_bf16_fast_path_within_tolerance_and_metrics():
     model = random_bn_model()
     bev = random_bev(batch=2, seed=1)
@@ -135,6 +138,35 @@ def test_bf16_fast_path_within_tolerance_and_metrics():
     for key, value in r_eager.items():
         if math.isfinite(value) and value != 0:
             assert abs(r_bf16[key] - value) <= 0.01 * abs(value), (key, value, r_bf16[key])
+
+
+def test_auto_precision_is_bf16_only_where_it_is_native(monkeypatch):
+    model = random_bn_model()
+    monkeypatch.setattr(hardware, "native_bf16", lambda device="cpu": False)
+    assert compile_for_inference(model, precision="auto", compile=False).settings.precision == (
+        "fp32"
+    )
+    # Asked for by name on such a CPU, bf16 runs, with one line saying it is emulated.
+    monkeypatch.setattr(hardware, "cpu_name", lambda: "Test CPU 9000")
+    with pytest.warns(hardware.SlowPrecisionWarning, match=r"precision=bf16 .*Test CPU 9000.*"
+                      r"no AVX512-BF16 or AMX.*precision=\"auto\" \(fp32 here\)"):  # fmt: skip
+        assert compile_for_inference(model, precision="bf16", compile=False).settings.precision == (
+            "bf16"
+        )
+    monkeypatch.setattr(hardware, "native_bf16", lambda device="cpu": True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", hardware.SlowPrecisionWarning)
+        fast = compile_for_inference(model, precision="auto", compile=False)
+        assert compile_for_inference(model, precision="bf16", compile=False).settings.precision == (
+            "bf16"
+        )
+    assert fast.settings.precision == "bf16"
+    bev = random_bev(batch=1, seed=1)
+    with torch.no_grad():
+        want = model(bev)
+    got = fast(bev)  # autocast to bf16 then: not the fp32 result, within bf16's tolerance
+    assert not torch.equal(got.cls, want.cls)
+    assert (got.cls - want.cls).abs().max() <= BF16_REL_TOL * want.cls.abs().max()
 
 
 def test_compile_for_inference_rejects_bad_precision():

@@ -13,6 +13,7 @@ from motionnet_pl.deploy import quantize
 from motionnet_pl.deploy.fast import compile_for_inference
 from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.models.postprocess import suppress_jitter
+from motionnet_pl.utils import hardware
 from tests.helpers import random_bev, random_bn_model
 
 int8_here = pytest.mark.skipif(
@@ -87,12 +88,16 @@ def test_openvino_int8_takes_occupancy_and_postprocesses_by_the_jitter_rules():
 
 def test_int8_refuses_a_gpu_a_cpu_without_vnni_and_no_calibration(monkeypatch):
     model = random_bn_model()
-    with pytest.raises(quantize.Int8Error, match="CPU path.*precision=bf16"):
+    with pytest.raises(quantize.Int8Error, match="CPU path.*precision=auto"):
         compile_for_inference(model, precision="int8", device="meta", calibration=[])
     with pytest.raises(quantize.Int8Error, match="backend 'tensorrt': expected one of"):
         compile_for_inference(model, precision="int8", int8_backend="tensorrt")
     monkeypatch.setattr(quantize, "int8_cpu_features", lambda: [])
-    with pytest.raises(quantize.Int8Error, match="AVX512-VNNI.*precision=bf16"):
+    monkeypatch.setattr(hardware, "native_bf16", lambda device="cpu": False)
+    with pytest.raises(quantize.Int8Error, match=r"AVX512-VNNI.*none.*precision=auto \(fp32 here"):
+        compile_for_inference(model, precision="int8")
+    monkeypatch.setattr(hardware, "native_bf16", lambda device="cpu": True)
+    with pytest.raises(quantize.Int8Error, match=r"precision=auto \(bf16 here"):
         compile_for_inference(model, precision="int8")
 
 

@@ -91,3 +91,18 @@ def test_bench_gpu_without_cuda_says_so_in_its_region(tmp_path):
     run_script("bench_gpu.py", "--quick", "--merge", str(out), timeout=300)
     body = region(out.read_text(), "bench_gpu.py")
     assert "no CUDA device in this run" in body
+
+
+def test_bench_deploy_names_a_section_it_could_not_measure(tmp_path, monkeypatch, capsys):
+    # Without make train's world the streaming section cannot run: the output says so (the
+    # region would otherwise just lack the section, as if it had been measured and dropped).
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import bench_deploy
+
+    monkeypatch.setattr(bench_deploy, "WORLD", ROOT / "data_cache" / "no_such_world")
+    out = tmp_path / "deploy.md"
+    assert bench_deploy.main(["--sections", "streaming", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "Section `streaming` not measured: it needs the synthetic world" in text
+    assert "no_such_world" in text and "### Streaming" not in text
+    assert "streaming: skipped" in capsys.readouterr().err

@@ -125,7 +125,7 @@ def test_speed_config_group_reaches_the_module():
     from tests.helpers import compose_train
 
     cfg = compose_train("speed=fast", "trainer=cpu")
-    assert cfg.trainer.precision == "bf16-mixed"
+    assert cfg.trainer.precision == "auto"  # resolved by the apps (tests/training/test_precision)
     assert cfg.speed.channels_last and cfg.speed.compile is True
     module = build_module(compose_train("speed.channels_last=true", "trainer=cpu"))
     assert module.channels_last and module.__dict__["_compiled_net"] is None

@@ -175,7 +175,7 @@ class OptimSchema:
 class InferenceSchema:
     """``speed.inference``: ``compile_for_inference`` arguments used by the test loop."""
 
-    precision: str = _f(choices=("fp32", "bf16", "int8"))
+    precision: str = _f(choices=("auto", "fp32", "bf16", "int8"))
     backend: str | None
     channels_last: bool
     fold_bn: bool
@@ -197,7 +197,7 @@ class SpeedSchema:
     """``speed``: the numeric precision (``trainer.precision`` reads it) and the training and
     evaluation speed switches of ``MotionNetModule``."""
 
-    precision: Any = _f(choices=PRECISIONS)
+    precision: Any = _f(choices=("auto", *PRECISIONS))  # auto: training.precision module
     channels_last: bool
     compile: bool | dict[str, Any]
     fused_optimizer: bool

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -20,8 +21,9 @@ from torch import nn
 from motionnet_pl.models.layout import bev_channels_last, to_channels_last
 from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.models.postprocess import JitterSettings, suppress_jitter
+from motionnet_pl.utils import hardware
 
-PRECISIONS = ("fp32", "bf16", "int8")
+PRECISIONS = ("auto", "fp32", "bf16", "int8")
 
 
 _CONV_BN = {nn.Conv2d: nn.BatchNorm2d, nn.Conv3d: nn.BatchNorm3d}
@@ -100,10 +102,7 @@ def count_batchnorm(model: nn.Module) -> int:
 # --------------------------------------------------------------------------- the fast callable
 def bf16_supported() -> bool:
     """Whether this CPU has native bf16 arithmetic (AVX512-BF16 or AMX), per oneDNN."""
-    mkldnn = getattr(torch.backends, "mkldnn", None)
-    return bool(mkldnn is not None and getattr(mkldnn, "is_available", lambda: False)()) and bool(
-        torch.ops.mkldnn._is_mkldnn_bf16_supported()
-    )
+    return hardware.native_bf16("cpu")
 
 
 @dataclass
@@ -263,8 +262,10 @@ def compile_for_inference(
 
     Args:
         model: the network; not modified (a copy is folded and re-laid).
-        precision: ``"fp32"`` or ``"bf16"`` (autocast to bfloat16: native on CPUs with
-            AVX512-BF16 / AMX and on CUDA GPUs; on others it runs, slowly). Outputs are fp32.
+        precision: ``"fp32"``, ``"bf16"`` (autocast to bfloat16: native on CPUs with
+            AVX512-BF16 / AMX and on CUDA GPUs; elsewhere emulated, 10x or more slower than
+            fp32, with a ``SlowPrecisionWarning``), ``"auto"`` (bf16 where it is native,
+            else fp32; ``settings.precision`` says which) or ``"int8"``. Outputs are fp32.
         backend: ``torch.compile`` backend (``"inductor"``; on CPU it generates C++ with gcc).
         channels_last: convolution weights and the input in channels-last order (oneDNN's
             native layout on CPU, tensor cores' on GPU).
@@ -303,6 +304,14 @@ def compile_for_inference(
         param = next(model.parameters(), None)
         device = param.device if param is not None else torch.device("cpu")
     device = torch.device(device)
+    if precision == "auto":
+        precision = hardware.auto_inference_precision(device)
+    elif precision == "bf16" and device.type == "cpu" and not hardware.native_bf16("cpu"):
+        warnings.warn(
+            hardware.emulated_bf16_message("precision=bf16", 'precision="auto" (fp32 here)'),
+            hardware.SlowPrecisionWarning,
+            stacklevel=2,
+        )
     if precision == "int8":
         from motionnet_pl.deploy.quantize import (
             CALIBRATION_CLIPS,

@@ -123,7 +123,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="crop half side, metres (default: the checkpoint's grid, else ClipSettings')",
     )
-    p.add_argument("--precision", choices=("fp32", "bf16", "int8"), default="bf16")
+    p.add_argument(
+        "--precision",
+        choices=("auto", "fp32", "bf16", "int8"),
+        default="auto",
+        help="auto (default): bf16 where the CPU or GPU has native bf16, else fp32",
+    )
     p.add_argument(
         "--calibration-cache",
         default=None,
@@ -151,7 +156,7 @@ def calibration_settings(cache_dir: str | None, settings) -> dict:
     if not cache_dir:
         raise Int8Error(
             "--precision int8 needs --calibration-cache DIR: a preprocessed cache of the "
-            "model's grid whose train clips calibrate it (or use --precision bf16)"
+            "model's grid whose train clips calibrate it (or use --precision auto)"
         )
     grid = settings.grid
     return {

@@ -32,6 +32,7 @@ from motionnet_pl.deploy.graph import DeploymentGraph
 from motionnet_pl.errors import UserError
 from motionnet_pl.models.output import MotionNetOutput
 from motionnet_pl.models.postprocess import JitterSettings
+from motionnet_pl.utils import hardware
 
 CALIBRATION_CLIPS = 64  # clips observed by default (BENCHMARKS.md: 16 left int8 further from fp32)
 
@@ -65,13 +66,14 @@ def check_int8_available(device: torch.device | str = "cpu", backend: str = "ope
     if device.type != "cpu":
         raise Int8Error(
             f"precision=int8: a CPU path (oneDNN's int8 kernels); on {device.type} use "
-            "precision=bf16 (or fp32)"
+            f"precision=auto ({hardware.auto_inference_precision(device)} there) or fp32"
         )
     if not int8_cpu_features():
         raise Int8Error(
-            "precision=int8 needs a CPU with AVX512-VNNI, AVX-VNNI or AMX-INT8 (this one has "
-            "none: int8 would be slower than float here); use precision=bf16 where the CPU has "
-            "AVX512-BF16 or AMX, else precision=fp32"
+            f"precision=int8 needs a CPU with AVX512-VNNI, AVX-VNNI or AMX-INT8; this one "
+            f"({hardware.cpu_name()}) has none (oneDNN then halves the int8 weights against "
+            "16-bit saturation: outside the accuracy bounds measured here, BENCHMARKS.md); use "
+            f"precision=auto ({hardware.auto_inference_precision('cpu')} here)"
         )
     import importlib.util
 
@@ -84,7 +86,7 @@ def check_int8_available(device: torch.device | str = "cpu", backend: str = "ope
             package = module.split(".")[0]
             raise Int8Error(
                 f"precision=int8 with backend {backend} needs {package}: pip install "
-                f"'motionnet-pl[int8]' (or pip install {package}); else use precision=bf16"
+                f"'motionnet-pl[int8]' (or pip install {package}); else use precision=auto"
             )
 
 
@@ -121,7 +123,7 @@ def calibration_inputs(
     if calibration is None:
         raise Int8Error(
             "precision=int8 needs calibration data (calibration=: training clips, e.g. the "
-            "train split of the cache the model was trained on); without it use precision=bf16"
+            "train split of the cache the model was trained on); without it use precision=auto"
         )
     out: list[torch.Tensor] = []
     seen = 0
