@@ -3,24 +3,28 @@
 ``make bench`` replaces this script's region of BENCHMARKS.md (``--merge BENCHMARKS.md``).
 Sections (``--sections``, all by default):
 
-- ``int8``: full 1 x 5 x 13 x 256 x 256 input, batch 1: eager fp32, the bf16 fast path and int8
+- ``int8``: full 1 x 5 x 13 x 256 x 256 input, batch 1: eager fp32, the fast path (bf16 where
+  the CPU has it natively, else fp32: ``precision="auto"``) and int8
   through both backends of ``deploy.quantize`` (OpenVINO + NNCF, PT2E + inductor), round-robin
   in one process, ratios to eager fp32; the largest difference to eager on each output and the
   class argmax agreement on the occupied cells (random weights, random occupancy).
 - ``accuracy``: ``make train``'s checkpoint on the synthetic test split through the Lightning
-  test loop: the training forward against the bf16 fast path and int8 (calibrated on the train
+  test loop: the training forward against the fast path and int8 (calibrated on the train
   split), every metric and the per-cell class argmax on the non-empty cells.
 - ``sparse``: the stem's first convolution (the only layer that sees the binary occupancy)
   dense against a scatter over the occupied voxels, equal outputs, and its share of the whole
   network's time.
-- ``streaming``: ``StreamingPredictor`` on the bf16 fast path and on int8, each over at least
+- ``streaming``: ``StreamingPredictor`` on the fast path and on int8, each over at least
   300 consecutive sweeps of one synthetic scene in a fresh process: the distribution of the
   end-to-end latency per sweep and of the network stage.
 - ``train``: one training step with pairs as one 2B batch (``MotionNetModule.training_step``),
   all loss terms: eager fp32 against ``speed=fast``, round-robin; the fast path at 8 pairs with
   its peak memory (fresh process); the DataLoader's pair batches per second beside it.
 
-``--quick`` shrinks every size for a smoke check of the script itself.
+``--quick`` shrinks every size for a smoke check of the script itself. On a CPU without VNNI /
+AMX the library refuses int8 (``deploy.quantize.check_int8_available``) and its rows are left
+out with the reason; ``--force-int8`` measures them anyway (the bench only: what int8 would
+give there).
 """
 
 from __future__ import annotations
@@ -67,17 +71,45 @@ from bench_perf import (  # noqa: E402
 from motionnet_pl.data.grid import Grid  # noqa: E402
 from motionnet_pl.deploy.fast import compile_for_inference  # noqa: E402
 from motionnet_pl.deploy.quantize import CALIBRATION_CLIPS  # noqa: E402
+from motionnet_pl.utils import hardware  # noqa: E402
 
 SECTIONS = ("int8", "accuracy", "sparse", "streaming", "train")
+# The fast path as compile_for_inference(precision="auto") picks it on this CPU.
+FAST_PRECISION = hardware.auto_inference_precision("cpu")
+BF16 = FAST_PRECISION == "bf16"
+FAST_CFG = {**ALL, "precision": FAST_PRECISION}
+FAST_NAME = f"fast {FAST_PRECISION} (fold + CL + compile{' + bf16' if BF16 else ''})"
 INT8_OV = {**EAGER, "precision": "int8", "int8_backend": "openvino"}
 INT8_PT2E = {**ALL, "precision": "int8", "int8_backend": "pt2e"}
 CONFIGS: dict[str, dict] = {
     "eager fp32": EAGER,
-    "fast bf16 (fold + CL + compile + bf16)": ALL,
+    FAST_NAME: FAST_CFG,
     "int8, OpenVINO + NNCF": INT8_OV,
     "int8, PT2E + inductor (torchao)": INT8_PT2E,
 }
 FASTEST = "int8, OpenVINO + NNCF"
+FORCED = False  # int8 measured on a CPU the library refuses it on (--force-int8)
+
+
+def int8_refusal(force: bool) -> str | None:
+    """Why the library refuses int8 on this CPU (None: it does not). ``force``: let it run
+    anyway, for this process (the bench's ``--force-int8``)."""
+    from motionnet_pl.deploy import quantize
+
+    try:
+        quantize.check_int8_available("cpu", "openvino")
+        return None
+    except quantize.Int8Error as err:
+        if not force:
+            return str(err)
+        global FORCED
+        FORCED = True
+        quantize.int8_cpu_features = lambda: ["forced by --force-int8"]
+        return None
+
+
+def active_configs(skip_int8: bool) -> dict[str, dict]:
+    return {k: v for k, v in CONFIGS.items() if not (skip_int8 and v["precision"] == "int8")}
 
 
 def percentiles(values: list[float]) -> dict[str, float]:
@@ -95,7 +127,7 @@ def calibration(size: int, clips: int = 8) -> list[torch.Tensor]:
 
 
 # --------------------------------------------------------------------------------- sections
-def measure_int8(size: int, rounds: int) -> dict:
+def measure_int8(size: int, rounds: int, skip_int8: bool) -> dict:
     net = build_net()
     bev = random_bev(1, size)
     occupancy = bev.to(torch.uint8)  # what the voxeliser gives a deployment (0 / 1)
@@ -103,7 +135,7 @@ def measure_int8(size: int, rounds: int) -> dict:
         ref = net(bev)
     occupied = bev[0, -1].amax(0).bool()
     fns, prepare_s, diffs, agree = {}, {}, {}, {}
-    for name, cfg in CONFIGS.items():
+    for name, cfg in active_configs(skip_int8).items():
         log(f"int8: preparing {name}")
         t0 = time.perf_counter()
         extra = {"calibration": calibration(size)} if cfg["precision"] == "int8" else {}
@@ -125,13 +157,13 @@ def measure_int8(size: int, rounds: int) -> dict:
 
 ACCURACY: dict[str, dict | None] = {
     "eager fp32 (training forward)": None,
-    "fast bf16": {"precision": "bf16"},
+    f"fast {FAST_PRECISION}": {"precision": FAST_PRECISION},
     "int8, OpenVINO + NNCF": {"precision": "int8", "int8_backend": "openvino"},
     "int8, PT2E + inductor": {"precision": "int8", "int8_backend": "pt2e"},
 }
 
 
-def measure_accuracy(ckpt: Path | None) -> dict | None:
+def measure_accuracy(ckpt: Path | None, skip_int8: bool) -> dict | None:
     """Every test metric of ``make train``'s checkpoint on the synthetic test split, and the
     class argmax agreement with the training forward on the non-empty cells."""
     if ckpt is None or not (LOADER_CACHE / "manifest.json").is_file():
@@ -147,6 +179,8 @@ def measure_accuracy(ckpt: Path | None) -> dict | None:
     cfg = compose_config("eval", "experiment=default", f"ckpt_path={ckpt}")
     rows, agree, reference = {}, {}, None
     for name, inference in ACCURACY.items():
+        if skip_int8 and inference and inference["precision"] == "int8":
+            continue
         log(f"accuracy: {name}")
         with open_dict(cfg):
             cfg.speed.inference = OmegaConf.create(inference) if inference else None
@@ -204,18 +238,18 @@ def measure_sparse(size: int, rounds: int) -> dict:
     conv = net.backbone.stem[0].conv
     frames = random_bev(1, size)[0]  # [T, Z, H, W]
     sparse = SparseStemConv(conv)
-    dense_bf16 = torch.compile(conv, dynamic=False)
-    whole = compile_for_inference(build_net(), **ALL)
+    dense_fast = torch.compile(conv, dynamic=False)
+    whole = compile_for_inference(build_net(), **FAST_CFG)
     bev = frames[None]
     with torch.inference_mode():
         want = conv(frames)
         got = sparse(frames)
-        dense_bf16(frames)
+        dense_fast(frames)
         whole(bev)
 
-    def bf16() -> None:
-        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
-            dense_bf16(frames)
+    def compiled() -> None:
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=BF16):
+            dense_fast(frames)
 
     def timed(fn):
         def run() -> None:
@@ -224,12 +258,12 @@ def measure_sparse(size: int, rounds: int) -> dict:
 
         return run
 
-    bf16()
+    compiled()
     fns = {
         "dense fp32 (oneDNN)": timed(lambda: conv(frames)),
-        "dense bf16, compiled": bf16,
+        f"dense {FAST_PRECISION}, compiled": compiled,
         "sparse scatter (occupied voxels)": timed(lambda: sparse(frames)),
-        "whole network, fast bf16": lambda: whole(bev),
+        f"whole network, fast {FAST_PRECISION}": lambda: whole(bev),
     }
     times = round_robin(fns, rounds, "cpu")
     return {
@@ -248,6 +282,7 @@ def child_streaming(spec: dict) -> dict:
     from motionnet_pl.utils.malloc import keep_freed_memory
 
     keep_freed_memory()
+    int8_refusal(spec.get("force_int8", False))
     reader = NuScenesReader(WORLD)
     scene = reader.scenes[0]
     sds = reader.lidar_sweeps(scene["token"])[: spec["sweeps"] + 3]
@@ -299,21 +334,21 @@ def run_child(spec: dict) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def measure_streaming(sweeps: int, half: float) -> dict | None:
+def measure_streaming(sweeps: int, half: float, skip_int8: bool) -> dict | None:
     if not (WORLD / "splits.json").is_file():
         return None
     out = {}
-    for name in ("fast bf16 (fold + CL + compile + bf16)", FASTEST):
+    for name in (FAST_NAME,) if skip_int8 else (FAST_NAME, FASTEST):
         log(f"streaming: {name}")
         out[name] = run_child({"kind": "streaming", "config": name, "sweeps": sweeps,
-                               "half": half})  # fmt: skip
+                               "half": half, "force_int8": FORCED})  # fmt: skip
     return out
 
 
 def pair_step(pairs: int, size: int, fast: bool, device: torch.device | None = None):
     """``MotionNetModule.training_step`` on a batch of ``pairs`` pairs (one 2B forward), all
-    loss terms, then backward and Adam; ``fast``: ``speed=fast`` (bf16 autocast, channels-last,
-    torch.compile, fused Adam), else eager fp32."""
+    loss terms, then backward and Adam; ``fast``: ``speed=fast`` (bf16 autocast where the CPU
+    has it natively, channels-last, torch.compile, fused Adam), else eager fp32."""
     from motionnet_pl.training.module import MotionNetModule
 
     grid = Grid(x_range=(-size / 8, size / 8), y_range=(-size / 8, size / 8))
@@ -330,10 +365,11 @@ def pair_step(pairs: int, size: int, fast: bool, device: torch.device | None = N
     opt = module.configure_optimizers()
     batch = to_device(random_batch(pairs, size, pair=True), device or torch.device("cpu"))
     kind = (device or torch.device("cpu")).type
+    bf16 = hardware.auto_training_precision(kind) == "bf16-mixed"  # speed.precision=auto
 
     def step() -> None:
         opt.zero_grad(set_to_none=True)
-        with torch.autocast(kind, dtype=torch.bfloat16, enabled=fast):
+        with torch.autocast(kind, dtype=torch.bfloat16, enabled=fast and bf16):
             total = module.training_step(batch, 0)
         total.backward()
         opt.step()
@@ -352,10 +388,13 @@ def child_train_memory(spec: dict) -> dict:
     return {"peak_mib": vm_hwm_mib(), "before_mib": before, "last_step_s": times[-1]}
 
 
+FAST_TRAIN = f"speed=fast ({'bf16' if BF16 else 'fp32'} + CL + compile + fused Adam)"
+
+
 def measure_train(size: int, rounds: int, pairs: int, big_pairs: int) -> dict:
     steps = {
         "eager fp32": pair_step(pairs, size, False),
-        "speed=fast (bf16 + CL + compile + fused Adam)": pair_step(pairs, size, True),
+        FAST_TRAIN: pair_step(pairs, size, True),
     }
     for name, step in steps.items():
         log(f"train: warming up {name}")
@@ -390,10 +429,18 @@ def render(args, results: dict, started: str, load_start: str, skipped: dict) ->
         "(scripts/bench_deploy.py)",
         "",
         f"Run {started} on `{platform.machine()}`, {os.cpu_count()} CPUs, torch "
-        f"{torch.__version__}, {torch.get_num_threads()} threads. Load average at start "
-        f"{load_start}, at end {load_text()} (ratios are measured round-robin in one process).",
+        f"{torch.__version__}, {torch.get_num_threads()} threads, CPU {hardware.cpu_name()} "
+        f"(native bf16: {'yes' if BF16 else 'no'}, so the fast path is {FAST_PRECISION}). Load "
+        f"average at start {load_start}, at end {load_text()} (ratios are measured round-robin "
+        "in one process).",
         "",
     ]
+    if results.get("int8_refusal"):
+        lines += [f"int8 not measured, the library refuses it here: {results['int8_refusal']}",
+                  ""]  # fmt: skip
+    if results.get("force_int8") and FORCED:
+        lines += ["int8 measured with `--force-int8` on a CPU without VNNI / AMX, where the "
+                  "library refuses it (`precision=int8` raises `Int8Error`).", ""]  # fmt: skip
     for name, what in skipped.items():
         lines += [f"Section `{name}` not measured: it needs {what} (run `make train` first).", ""]
     r = results.get("int8")
@@ -500,6 +547,11 @@ def parse_args(argv):
     p.add_argument("--quick", action="store_true", help="tiny sizes: a smoke check")
     p.add_argument("--rounds", type=int, default=15)
     p.add_argument("--train-rounds", type=int, default=5)
+    p.add_argument(
+        "--force-int8",
+        action="store_true",
+        help="measure int8 on a CPU without VNNI / AMX, where the library refuses it",
+    )
     p.add_argument("--merge", default=None, help="Markdown file whose region to replace")
     p.add_argument("--out", default=None, help="write the Markdown here")
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
@@ -526,17 +578,21 @@ def main(argv=None) -> int:
         args.rounds, args.train_rounds = 2, 2
     started = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
     load_start = load_text()
-    results: dict = {}
+    refusal = int8_refusal(args.force_int8)
+    skip_int8 = refusal is not None
+    if refusal:
+        log(f"int8: left out: {refusal}")
+    results: dict = {"int8_refusal": refusal, "force_int8": args.force_int8}
     needs = {"accuracy": "`make train`'s checkpoint and its cache", "streaming":
              f"the synthetic world {WORLD.relative_to(ROOT)}"}  # fmt: skip
     if "int8" in sections:
-        results["int8"] = measure_int8(size, args.rounds)
+        results["int8"] = measure_int8(size, args.rounds, skip_int8)
     if "accuracy" in sections and not args.quick:
-        results["accuracy"] = measure_accuracy(latest_checkpoint())
+        results["accuracy"] = measure_accuracy(latest_checkpoint(), skip_int8)
     if "sparse" in sections:
         results["sparse"] = measure_sparse(size, args.rounds)
     if "streaming" in sections:
-        results["streaming"] = measure_streaming(20 if args.quick else 320, size / 8)
+        results["streaming"] = measure_streaming(20 if args.quick else 320, size / 8, skip_int8)
     if "train" in sections:
         results["train"] = measure_train(size, args.train_rounds, 1 if args.quick else 2,
                                          2 if args.quick else 8)  # fmt: skip
