@@ -56,7 +56,7 @@ def test_shipped_configs_pass(overrides):
         ("metrics.border=32", "config metrics.border=32: expected a value in 0..31: 32 cells"),
         ("metrics.border=-1", "config metrics.border=-1: expected a value in 0..31"),
         ("data.strict_categories=maybe", "data.strict_categories='maybe': expected bool"),
-        ("speed.precision=bf16-mix", "config speed.precision='bf16-mix': expected one of auto, 64-true"),
+        ("speed.precision=bf16-mix", "speed.precision='bf16-mix': expected one of auto, 64-true"),
         ("test_checkpoint=first", "config test_checkpoint='first': expected one of last, best"),
     ],
 )

@@ -106,3 +106,20 @@ def test_bench_deploy_names_a_section_it_could_not_measure(tmp_path, monkeypatch
     assert "Section `streaming` not measured: it needs the synthetic world" in text
     assert "no_such_world" in text and "### Streaming" not in text
     assert "streaming: skipped" in capsys.readouterr().err
+
+
+def test_bench_deploy_leaves_int8_out_with_the_reason_unless_forced(monkeypatch):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import bench_deploy
+
+    from motionnet_pl.deploy import quantize
+
+    monkeypatch.setattr(quantize, "int8_cpu_features", lambda: [])
+    monkeypatch.setattr(bench_deploy, "FORCED", False)
+    reason = bench_deploy.int8_refusal(force=False)
+    assert reason and "needs a CPU with AVX512-VNNI" in reason
+    names = bench_deploy.active_configs(skip_int8=True)
+    assert "eager fp32" in names and bench_deploy.FAST_NAME in names
+    assert all(cfg["precision"] != "int8" for cfg in names.values())
+    assert bench_deploy.int8_refusal(force=True) is None and bench_deploy.FORCED
+    quantize.check_int8_available("cpu", "openvino")  # forced for this process only

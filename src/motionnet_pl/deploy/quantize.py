@@ -72,8 +72,8 @@ def check_int8_available(device: torch.device | str = "cpu", backend: str = "ope
         raise Int8Error(
             f"precision=int8 needs a CPU with AVX512-VNNI, AVX-VNNI or AMX-INT8; this one "
             f"({hardware.cpu_name()}) has none (oneDNN then halves the int8 weights against "
-            "16-bit saturation: outside the accuracy bounds measured here, BENCHMARKS.md); use "
-            f"precision=auto ({hardware.auto_inference_precision('cpu')} here)"
+            "16-bit saturation, and int8 missed the 1 % accuracy bound: BENCHMARKS.md, AVX2 "
+            f"host); use precision=auto ({hardware.auto_inference_precision('cpu')} here)"
         )
     import importlib.util
 

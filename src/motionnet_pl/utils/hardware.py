@@ -5,7 +5,7 @@ training) and the warning when an explicit choice is emulated.
 bf16 is fast only where the hardware does bf16 arithmetic: on CPUs with AVX512-BF16 or AMX
 (oneDNN's test, ``torch.ops.mkldnn._is_mkldnn_bf16_supported``) and on CUDA GPUs that support
 it. Elsewhere (an AVX2-only CPU such as AMD Zen 3) oneDNN emulates it, and a bf16 convolution
-runs 10-80x slower than the fp32 one (BENCHMARKS.md, "AVX2 host").
+runs 16-80x slower than the fp32 one (BENCHMARKS.md, "AVX2 host").
 """
 
 from __future__ import annotations
