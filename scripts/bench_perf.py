@@ -56,6 +56,7 @@ from motionnet_pl.models.backbones.stpn import STPN  # noqa: E402
 from motionnet_pl.models.heads import MotionNetHeads  # noqa: E402
 from motionnet_pl.models.motionnet import MotionNet  # noqa: E402
 from motionnet_pl.training.module import MotionNetModule  # noqa: E402
+from motionnet_pl.utils import hardware  # noqa: E402
 from motionnet_pl.utils.malloc import keep_freed_memory  # noqa: E402
 
 # The inductor compile-worker pool keeps CPUs busy after a compile returns, which skews the
@@ -101,6 +102,28 @@ TRAIN_CONFIGS: dict[str, dict] = {
 # Compiling a training graph costs about a minute here: the base terms time these only.
 TRAIN_BASE = ("eager fp32", "bf16 autocast", "bf16 + channels-last",
               "bf16 + CL + compile (speed=fast)")  # fmt: skip
+TRAIN_CL = "bf16 + channels-last"  # the training row of the memory and loader sections
+ACCURACY_CONFIGS: dict[str, dict | None] = {
+    "eager fp32 (training forward)": None,
+    "fast fp32 (fold + CL + compile)": {"precision": "fp32"},
+    "fast bf16 (fold + CL + compile + bf16)": {"precision": "bf16"},
+}
+# A CPU without native bf16 emulates it 16-80x slower than fp32 (utils.hardware): its bf16
+# rows would measure the emulation for hours, so they are left out there and the fast path is
+# what speed=fast and precision="auto" pick on it, fp32.
+BF16_LEFT_OUT = not hardware.native_bf16("cpu")
+if BF16_LEFT_OUT:
+    INFER_CONFIGS = {k: v for k, v in INFER_CONFIGS.items() if v["precision"] != "bf16"}
+    INFER_CONFIGS["fold + CL, no compile"] = {**ALL, "precision": "fp32", "compile": False}
+    NO_COMPILE, FAST = "fold + CL, no compile", "all, fp32"
+    TRAIN_CONFIGS = {k: v for k, v in TRAIN_CONFIGS.items() if not v["bf16"]}
+    TRAIN_CONFIGS["CL + compile (speed=fast, fp32)"] = dict(bf16=False, channels_last=True,
+                                                            compile=True)  # fmt: skip
+    TRAIN_BASE = ("eager fp32", "channels-last", "CL + compile (speed=fast, fp32)")
+    TRAIN_CL = "channels-last"
+    ACCURACY_CONFIGS = {
+        k: v for k, v in ACCURACY_CONFIGS.items() if not (v and v["precision"] == "bf16")
+    }
 
 
 def log(msg: str) -> None:
@@ -339,11 +362,12 @@ def child_memory(spec: dict) -> dict:
 def measure_memory(size: int) -> list[dict]:
     specs = [
         {"kind": "infer", "config": c, "size": size}
-        for c in ("eager fp32", "bf16 autocast", "fold + CL + bf16, no compile", FAST)
+        for c in dict.fromkeys(("eager fp32", "bf16 autocast", NO_COMPILE, FAST))
+        if c in INFER_CONFIGS
     ]
     specs += [
         {"kind": "train", "config": c, "terms": "all", "size": size}
-        for c in ("eager fp32", "bf16 + channels-last")
+        for c in ("eager fp32", TRAIN_CL)
     ]
     rows = []
     for spec in specs:
@@ -415,7 +439,7 @@ def measure_loader(train_size: int, rounds: int) -> dict | None:
         terms = loss_terms(kind, grid)
         if terms is None:
             continue
-        for name in ("eager fp32", "bf16 + channels-last"):
+        for name in ("eager fp32", TRAIN_CL):
             step = make_train_step(terms, torch.device("cpu"), **TRAIN_CONFIGS[name])
             step(batch)
             step(batch)
@@ -429,13 +453,6 @@ def latest_checkpoint() -> Path | None:
     found = sorted((ROOT / "runs" / "train").glob("*/checkpoints/epoch*.ckpt"),
                    key=lambda p: p.stat().st_mtime)  # fmt: skip
     return found[-1] if found else None
-
-
-ACCURACY_CONFIGS: dict[str, dict | None] = {
-    "eager fp32 (training forward)": None,
-    "fast fp32 (fold + CL + compile)": {"precision": "fp32"},
-    "fast bf16 (fold + CL + compile + bf16)": {"precision": "bf16"},
-}
 
 
 def measure_accuracy(ckpt: Path | None) -> dict | None:
@@ -605,6 +622,9 @@ def render(args, results: dict, started: str, load_start: str, skipped: dict) ->
     ]
     for name, what in skipped.items():
         lines += [f"Section `{name}` not measured: it needs {what} (run `make train` first).", ""]
+    if BF16_LEFT_OUT:
+        lines += [f"bf16 rows left out: this CPU ({hardware.cpu_name()}) has no native bf16, "
+                  "so the fast path here is fp32 (precision auto, `speed=fast`).", ""]  # fmt: skip
     if "inference" in results:
         r = results["inference"]
         lines += [
