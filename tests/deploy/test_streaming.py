@@ -107,9 +107,10 @@ def test_bad_input_named():
         sp.push(np.zeros((4, 3)), np.eye(3))
 
 
-def test_predict_cli_writes_npz_and_gif(mini_nuscenes, tmp_path, monkeypatch):
+def test_predict_cli_writes_npz_and_gif(mini_nuscenes, tmp_path, monkeypatch, capsys):
     from motionnet_pl.data.nuscenes import NuScenesReader
     from motionnet_pl.deploy import predict
+    from motionnet_pl.utils import hardware
 
     # The CLI keeps freed memory (process-wide): record the call instead of changing pytest's.
     calls = []
@@ -119,6 +120,7 @@ def test_predict_cli_writes_npz_and_gif(mini_nuscenes, tmp_path, monkeypatch):
     argv += ["--half-extent", "4", "--precision", "fp32", "--no-compile", "--max-sweeps", "3"]
     assert predict.main(argv) == 0
     assert calls == [1]
+    assert "inference: precision fp32, eager" in capsys.readouterr().out
     assert predict.build_parser().parse_args([*argv, "--release-memory"]).release_memory
     with np.load(out / "predictions.npz", allow_pickle=False) as z:
         sweeps = NuScenesReader(mini_nuscenes.root).lidar_sweeps(mini_nuscenes.scene_token)[:3]
@@ -127,6 +129,12 @@ def test_predict_cli_writes_npz_and_gif(mini_nuscenes, tmp_path, monkeypatch):
         assert list(z["stages"]) == [*STAGES, "total"] and z["timings"].shape == (3, 5)
         assert not z["history_complete"].any()  # 3 sweeps < the 17 the buffer holds
     assert (out / "predictions.gif").stat().st_size > 0
+    # The default precision, auto, says what it picked on this CPU.
+    monkeypatch.setattr(hardware, "native_bf16", lambda device="cpu": False)
+    argv[argv.index("--precision") : argv.index("--precision") + 2] = []
+    assert predict.main([*argv, "--no-video", "--max-sweeps", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert f"inference: precision fp32 (auto on {hardware.cpu_name()}), eager" in printed
 
 
 def _streams_agree(fast: dict, tol: float) -> None:

@@ -35,6 +35,7 @@ import numpy as np
 from motionnet_pl.data.grid import Grid
 from motionnet_pl.deploy.streaming import STAGES, StreamingPrediction, StreamingPredictor
 from motionnet_pl.errors import ArgumentParser, friendly_errors
+from motionnet_pl.utils import hardware
 from motionnet_pl.utils.malloc import keep_freed_memory
 
 
@@ -203,6 +204,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.precision == "int8":
         fast.update(calibration_settings(args.calibration_cache, settings))
     predictor = StreamingPredictor(net, settings, postprocess=loaded.jitter(), fast=fast)
+    chosen = getattr(getattr(predictor.predict, "settings", None), "precision", args.precision)
+    why = f" (auto on {hardware.cpu_name()})" if args.precision == "auto" else ""
+    print(f"inference: precision {chosen}{why}, {'eager' if args.no_compile else 'compiled'}")
     reader = NuScenesReader(args.root, args.version)
     tokens, preds = run_scene(predictor, reader, args.scene, args.max_sweeps)
     out = Path(args.out)
