@@ -49,3 +49,22 @@ def test_yaml_lists_become_a_hashable_grid_and_round_trip_through_a_dict():
 def test_an_empty_range_or_a_zero_voxel_is_refused_by_name(kwargs, message):
     with pytest.raises(ValueError, match=message):
         Grid(**kwargs)
+
+
+@pytest.mark.parametrize("grid", [Grid(), Grid(x_range=(-1.3, 0.7), z_range=(-3.1, 1.9))])
+def test_axis_index_is_the_floor_formula_and_its_mask_on_any_value(grid):
+    # Random values over twice the crop, the crop's borders, cell edges and their neighbours.
+    rng = np.random.default_rng(0)
+    for axis in range(3):
+        lo, hi = (grid.x_range, grid.y_range, grid.z_range)[axis]
+        size, n = grid.voxel_size[axis], grid.shape_xyz[axis]
+        edges = lo + size * np.arange(-2, n + 3)
+        c = np.concatenate([rng.uniform(2 * lo - 1, 2 * hi + 1, 20000), [lo, hi], edges,
+                            np.nextafter(edges, -np.inf), np.nextafter(edges, np.inf)])  # fmt: skip
+        for values in (c, c.astype(np.float32)):
+            want_i = np.floor(values.astype(np.float64) / size).astype(np.int64)
+            want_i -= int(np.floor(lo / size))
+            v = values.astype(np.float64)
+            want_mask = (v > lo) & (v < hi) & (want_i >= 0) & (want_i < n)
+            i, mask = grid.axis_index(axis, values)
+            assert np.array_equal(i, want_i) and np.array_equal(mask, want_mask)

@@ -51,18 +51,27 @@ def voxel_cells(
         if m is not None:  # as transform_points: float64, rounded to the points' float32
             src = [c.astype(np.float64) for c in cols]
             out = np.float32 if pts.dtype == np.float32 else np.float64
-            cols = [
-                (m[a, 0] * src[0] + m[a, 1] * src[1] + m[a, 2] * src[2] + m[a, 3]).astype(out)
-                for a in range(3)
-            ]
+            moved = []
+            for a in range(3):  # ((m0 x + m1 y) + m2 z) + m3, added in place
+                acc = src[0] * m[a, 0]
+                acc += m[a, 1] * src[1]
+                acc += m[a, 2] * src[2]
+                acc += m[a, 3]
+                moved.append(acc.astype(out))
+            cols = moved
         keep = np.ones(len(pts), dtype=bool)
         if remove_close:
             keep &= ~((np.abs(cols[0]) < remove_close) & (np.abs(cols[1]) < remove_close))
-        flat = np.full(len(pts), t, dtype=np.int64)
+        flat = None  # ((t * n0 + i0) * n1 + i1) * n2 + i2, in place
         for axis in (2, 0, 1) if planar else (0, 1, 2):
             i, inside = grid.axis_index(axis, cols[axis])
             keep &= inside
-            flat = flat * shape[axis] + i
+            if flat is None:
+                flat = i
+                flat += t * shape[axis]
+            else:
+                flat *= shape[axis]
+                flat += i
         cells.append(flat[keep])
     return cells
 

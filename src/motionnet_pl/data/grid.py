@@ -94,11 +94,17 @@ class Grid:
         """Cell index along ``axis`` (0 x, 1 y, 2 z) of ``coords`` [N] and the mask of those
         strictly inside the crop and the grid: ``floor(c / size) - floor(lo / size)`` in
         float64 (the authors' convention)."""
-        c = np.asarray(coords).astype(np.float64)
+        c = np.asarray(coords, dtype=np.float64)
         lo, hi = (self.x_range, self.y_range, self.z_range)[axis]
         size = self.voxel_size[axis]
-        i = np.floor(c / size).astype(np.int64) - math.floor(lo / size)
-        return i, (c > lo) & (c < hi) & (i >= 0) & (i < self.shape_xyz[axis])
+        q = c / size
+        np.floor(q, out=q)
+        i = q.astype(np.int64)
+        i -= math.floor(lo / size)
+        inside = c > lo
+        inside &= c < hi
+        inside &= i.view(np.uint64) < self.shape_xyz[axis]  # 0 <= i < n: negatives wrap high
+        return i, inside
 
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """Centre x of each H cell and centre y of each W cell, metres."""
