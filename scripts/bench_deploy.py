@@ -60,6 +60,8 @@ from bench_perf import (  # noqa: E402
     log,
     loss_terms,
     median_ms,
+    not_measured,
+    not_measured_lines,
     random_batch,
     random_bev,
     round_robin,
@@ -438,11 +440,10 @@ def render(args, results: dict, started: str, load_start: str, skipped: dict) ->
     if results.get("int8_refusal"):
         lines += [f"int8 not measured, the library refuses it here: {results['int8_refusal']}",
                   ""]  # fmt: skip
-    if results.get("force_int8") and FORCED:
+    if FORCED:
         lines += ["int8 measured with `--force-int8` on a CPU without VNNI / AMX, where the "
                   "library refuses it (`precision=int8` raises `Int8Error`).", ""]  # fmt: skip
-    for name, what in skipped.items():
-        lines += [f"Section `{name}` not measured: it needs {what} (run `make train` first).", ""]
+    lines += not_measured_lines(skipped)
     r = results.get("int8")
     if r:
         eager = median_ms(r["times"]["eager fp32"])
@@ -582,7 +583,7 @@ def main(argv=None) -> int:
     skip_int8 = refusal is not None
     if refusal:
         log(f"int8: left out: {refusal}")
-    results: dict = {"int8_refusal": refusal, "force_int8": args.force_int8}
+    results: dict = {"int8_refusal": refusal}
     needs = {"accuracy": "`make train`'s checkpoint and its cache", "streaming":
              f"the synthetic world {WORLD.relative_to(ROOT)}"}  # fmt: skip
     if "int8" in sections:
@@ -596,11 +597,8 @@ def main(argv=None) -> int:
     if "train" in sections:
         results["train"] = measure_train(size, args.train_rounds, 1 if args.quick else 2,
                                          2 if args.quick else 8)  # fmt: skip
-    skipped = {k: needs[k] for k in sections if k in needs and results.get(k) is None
-               and not (k == "accuracy" and args.quick)}  # fmt: skip
-    for name, what in skipped.items():
-        log(f"{name}: skipped, it needs {what} (run `make train` first)")
-    text = render(args, results, started, load_start, skipped)
+    text = render(args, results, started, load_start,
+                  not_measured(sections, results, needs, args.quick))  # fmt: skip
     if args.out:
         Path(args.out).write_text(text)
     if args.merge:

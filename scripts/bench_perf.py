@@ -130,6 +130,24 @@ def log(msg: str) -> None:
     print(f"[bench_perf {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
+def not_measured(sections, results: dict, needs: dict[str, str], quick: bool) -> dict[str, str]:
+    """The sections asked for that found nothing to measure (result None), each with what it
+    ``needs``, logged; ``accuracy`` under ``--quick`` is left out on purpose, not missing."""
+    missing = {k: needs[k] for k in sections if k in needs and results.get(k) is None
+               and not (k == "accuracy" and quick)}  # fmt: skip
+    for name, what in missing.items():
+        log(f"{name}: skipped, it needs {what} (run `make train` first)")
+    return missing
+
+
+def not_measured_lines(missing: dict[str, str]) -> list[str]:
+    """The Markdown lines naming each section ``not_measured`` returned."""
+    lines = []
+    for name, what in missing.items():
+        lines += [f"Section `{name}` not measured: it needs {what} (run `make train` first).", ""]
+    return lines
+
+
 def load_text() -> str:
     one, five, fifteen = os.getloadavg()
     return f"{one:.2f} / {five:.2f} / {fifteen:.2f}"
@@ -620,8 +638,7 @@ def render(args, results: dict, started: str, load_start: str, skipped: dict) ->
         "round-robin in one process).",
         "",
     ]
-    for name, what in skipped.items():
-        lines += [f"Section `{name}` not measured: it needs {what} (run `make train` first).", ""]
+    lines += not_measured_lines(skipped)
     if BF16_LEFT_OUT:
         lines += [f"bf16 rows left out: this CPU ({hardware.cpu_name()}) has no native bf16, "
                   "so the fast path here is fp32 (precision auto, `speed=fast`).", ""]  # fmt: skip
@@ -817,11 +834,8 @@ def main(argv=None) -> int:
     needs = {"accuracy": "`make train`'s checkpoint and its cache",
              "loader": f"`make train`'s cache {LOADER_CACHE.relative_to(ROOT)}",
              "streaming": f"the synthetic world {WORLD.relative_to(ROOT)}"}  # fmt: skip
-    skipped = {k: needs[k] for k in sections if k in needs and results.get(k) is None
-               and not (k == "accuracy" and args.quick)}  # fmt: skip
-    for name, what in skipped.items():
-        log(f"{name}: skipped, it needs {what} (run `make train` first)")
-    text = render(args, results, started, load_start, skipped)
+    text = render(args, results, started, load_start,
+                  not_measured(sections, results, needs, args.quick))  # fmt: skip
     if args.merge:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from bench_merge import merge_region
